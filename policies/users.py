@@ -1,0 +1,58 @@
+"""Scripted users: the paper's simulated user and its noisy and delayed variants.
+
+The paper's user is an x-position controller: it drives its axis to each subgoal's coordinate in
+turn, then to the primary goal's. Here it drives whichever axes it owns (the partition), so the
+same user works for any split. Everything is batched over episodes.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from policies.envs.task import SPEC, TaskSpec
+
+
+@dataclass(frozen=True)
+class UserConfig:
+    gain: float = 1.0
+    """Proportional gain on the remaining distance, in steps: 1.0 lands on the target without overshoot."""
+    tremor_std: float = 0.0
+    """Gaussian tremor added to the command, in action units."""
+    lag_steps: int = 0
+    """Reaction lag: the user acts on what they saw this many ticks ago."""
+    seed: int = 0
+
+
+def current_targets(pos: np.ndarray, goal: np.ndarray, subgoals: np.ndarray, reached: np.ndarray) -> np.ndarray:
+    """The next unreached subgoal of each episode, in order, else its goal. Shapes (n,2),(n,2),(n,K,2),(n,K)."""
+    if subgoals.shape[1] == 0:
+        return goal.copy()
+    pending = ~reached
+    first = np.argmax(pending, axis=1)
+    target = subgoals[np.arange(len(pos)), first]
+    return np.where(pending.any(axis=1)[:, None], target, goal)
+
+
+class ScriptedUser:
+    """Position controller on the user's axes, with optional tremor and reaction lag (seeded)."""
+
+    def __init__(self, config: UserConfig = UserConfig(), spec: TaskSpec = SPEC) -> None:
+        self.config = config
+        self.spec = spec
+        self.rng = np.random.default_rng(config.seed)
+        self._seen: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.lag_steps + 1)
+
+    def reset(self) -> None:
+        self._seen.clear()
+
+    def command(self, pos: np.ndarray, goal: np.ndarray, subgoals: np.ndarray, reached: np.ndarray) -> np.ndarray:
+        """A full (n, 2) action; the partition keeps only the user's axes."""
+        self._seen.append((pos.copy(), current_targets(pos, goal, subgoals, reached)))
+        seen_pos, target = self._seen[0]  # the oldest kept view: lag_steps ticks ago once the queue fills
+        u = self.config.gain * (target - seen_pos) / self.spec.max_step
+        if self.config.tremor_std > 0:
+            u = u + self.rng.normal(0.0, self.config.tremor_std, size=u.shape)
+        return np.clip(u, -1.0, 1.0)

@@ -1,0 +1,179 @@
+"""``ioda``: the command line of the platform.
+
+Each subcommand imports what it needs when it runs, so ``ioda simulate`` never pays for FastAPI
+and ``ioda serve`` never pays for matplotlib. Every expected failure (bad input, a missing or
+corrupt artefact) ends with one line on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+VARIANTS = ("exit-penalty", "return-first")
+CONDITIONS = ("naive", "ioda", "always-project")
+EXIT_USAGE = 2
+SVDD_EPOCHS = 200  # policies.ood.SVDDConfig.epochs; repeated here so --help needs no torch import
+
+
+class CliError(Exception):
+    """An expected failure: printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        # argparse prints a usage block first; one line naming the problem is what the user needs.
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _emit(result: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        from analysis.figure1 import json_safe
+
+        print(json.dumps(json_safe(result), indent=2))
+    else:
+        for key, value in result.items():
+            print(f"{key:>28}: {value:.4g}" if isinstance(value, float) else f"{key:>28}: {value}")
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    from policies.pipeline import train_policy
+    from policies.training import TrainConfig
+
+    info = train_policy(args.variant, TrainConfig(timesteps=args.timesteps, seed=args.seed), progress_bar=True)
+    _emit({k: v for k, v in info.items() if not isinstance(v, dict)}, args.json)
+
+
+def cmd_rollouts(args: argparse.Namespace) -> None:
+    from policies.pipeline import record_rollouts
+
+    for variant in args.variant or VARIANTS:
+        _emit({"variant": variant, **record_rollouts(variant, episodes=args.episodes, seed=args.seed)}, args.json)
+
+
+def cmd_fit_ood(args: argparse.Namespace) -> None:
+    from policies.ood import SVDDConfig
+    from policies.pipeline import fit_ood
+
+    for variant in args.variant or VARIANTS:
+        info = fit_ood(variant, SVDDConfig(epochs=args.epochs, seed=args.seed), quantile=args.quantile)
+        _emit({"variant": variant, **{k: v for k, v in info.items() if not isinstance(v, dict)}}, args.json)
+
+
+def cmd_simulate(args: argparse.Namespace) -> None:
+    from policies.bundle import load_bundle
+    from policies.layouts import figure1_layouts
+    from policies.partition import Partition
+    from policies.simulate import Expectation, simulate
+    from policies.users import ScriptedUser, UserConfig
+
+    bundle = load_bundle(args.variant)
+    user = ScriptedUser(UserConfig(tremor_std=args.tremor, lag_steps=args.lag, seed=args.seed))
+    result = simulate(
+        bundle.controller(args.condition, detector=args.detector),
+        bundle.variant,
+        figure1_layouts(args.episodes, seed=args.seed, beyond=tuple(args.beyond)),
+        user,
+        Partition(),
+        Expectation(bundle.history, bundle.projector),
+    )
+    _emit({"condition": args.condition, "variant": args.variant, **result.summary()}, args.json)
+
+
+def cmd_figure1(args: argparse.Namespace) -> None:
+    from analysis.figure1 import figure1
+
+    summary = figure1(Path(args.out), episodes=args.episodes, seed=args.seed)
+    for key in ("ioda", "naive_exit_penalty", "naive_return_first"):
+        print(f"{key:>20}: success {summary[key]['success_rate']:.1%} over {summary[key]['episodes']} tasks")
+    print(f"wrote {Path(args.out) / 'figure1.png'} and {Path(args.out) / 'figure1.json'}")
+
+
+def cmd_bench(args: argparse.Namespace) -> None:
+    from policies.bench import BenchConfig, run_bench
+    from policies.bundle import load_bundle
+
+    _emit(run_bench(load_bundle(args.variant), BenchConfig(seed=args.seed)), args.json)
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="ioda", description="IODA study platform: policies, simulation, studies, analysis.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def add(name: str, fn: Callable[[argparse.Namespace], None], help_: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_, description=help_)
+        p.set_defaults(fn=fn)
+        p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+        return p
+
+    p = add("train", cmd_train, "Train a SAC policy for one variant and record it in the manifest.")
+    p.add_argument("--variant", required=True, choices=VARIANTS)
+    p.add_argument("--timesteps", type=_positive, default=60_000)
+    p.add_argument("--seed", type=int, default=0)
+
+    p = add("rollouts", cmd_rollouts, "Record the rollout history D (autonomous rollouts) of each policy.")
+    p.add_argument("--variant", action="append", choices=VARIANTS, help="default: every variant")
+    p.add_argument("--episodes", type=_positive, default=1000)
+    p.add_argument("--seed", type=int, default=1)
+
+    p = add("fit-ood", cmd_fit_ood, "Fit the Deep SVDD detector on D and calibrate the thresholds.")
+    p.add_argument("--variant", action="append", choices=VARIANTS, help="default: every variant")
+    p.add_argument("--quantile", type=float, default=0.99, help="threshold quantile of held-out scores")
+    p.add_argument("--epochs", type=_positive, default=SVDD_EPOCHS)
+    p.add_argument("--seed", type=int, default=0)
+
+    p = add("simulate", cmd_simulate, "Scripted-user episodes on novel tasks under one condition.")
+    p.add_argument("--condition", required=True, choices=CONDITIONS)
+    p.add_argument("--variant", required=True, choices=VARIANTS)
+    p.add_argument("--episodes", type=_positive, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--detector", choices=("deep-svdd", "knn"), default="deep-svdd")
+    p.add_argument("--tremor", type=float, default=0.0, help="std of the user's tremor (action units)")
+    p.add_argument("--lag", type=int, default=0, help="the user's reaction lag in control ticks")
+    p.add_argument(
+        "--beyond",
+        type=float,
+        nargs=2,
+        default=(0.2, 0.4),
+        metavar=("MIN", "MAX"),
+        help="how far beyond the workspace edge the subgoals lie",
+    )
+
+    p = add("figure1", cmd_figure1, "Reproduce the paper's Figure 1 (PNG + JSON).")
+    p.add_argument("--out", required=True)
+    p.add_argument("--episodes", type=_positive, default=100)
+    p.add_argument("--seed", type=int, default=0)
+
+    p = add("bench", cmd_bench, "Benchmark the IODA decision and batched simulation.")
+    p.add_argument("--variant", choices=VARIANTS, default="exit-penalty")
+    p.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from policies.artefacts import ArtefactError
+
+    args = build_parser().parse_args(argv)
+    try:
+        args.fn(args)
+    except (CliError, ArtefactError, ValueError) as exc:
+        print(f"ioda {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

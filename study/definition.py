@@ -1,0 +1,439 @@
+"""The study definition: one YAML file per study, validated into frozen pydantic models.
+
+A study is data, not code: the file declares the conditions, the trials of each phase, the
+questionnaires and the texts a participant reads. :func:`load_study` turns YAML into a
+:class:`StudyDefinition` or raises :class:`StudyDefinitionError`, whose message names the field
+path of every problem (``teleop.trials[2].goal: ...``), so an experimenter can fix the file.
+
+Coordinates are metres on the task plane: the workspace is ``[-1, 1]^2`` and the arena the robot
+can physically reach is ``[-2, 2]^2`` (the same numbers as ``policies.envs.task.SPEC``).
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import os
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated, Any, Literal, get_args
+from urllib.parse import urlsplit
+
+import yaml
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    model_validator,
+)
+
+Condition = Literal["naive", "ioda", "always-project"]
+CONDITIONS: tuple[Condition, ...] = ("naive", "ioda", "always-project")
+PolicyVariant = Literal["exit-penalty", "return-first"]
+Axis = Literal["x", "y"]
+AXES: tuple[Axis, ...] = ("x", "y")
+TlxSubscaleName = Literal["mental", "physical", "temporal", "performance", "effort", "frustration"]
+WORKSPACE = 1.0
+"""Half-width of the square workspace the policy was trained in."""
+ARENA = 2.0
+"""Half-width of the square the robot can reach; every coordinate must lie in it."""
+TLX_MIN, TLX_MAX, TLX_STEP = 0, 100, 5
+
+# The raw NASA-TLX wording of Hart & Staveland (1988): subscale -> (title, question).
+TLX_SUBSCALES: dict[TlxSubscaleName, tuple[str, str]] = {
+    "mental": ("Mental demand", "How mentally demanding was the task?"),
+    "physical": ("Physical demand", "How physically demanding was the task?"),
+    "temporal": ("Temporal demand", "How hurried or rushed was the pace of the task?"),
+    "performance": ("Performance", "How successful were you in accomplishing what you were asked to do?"),
+    "effort": ("Effort", "How hard did you have to work to accomplish your level of performance?"),
+    "frustration": ("Frustration", "How insecure, discouraged, irritated, stressed, and annoyed were you?"),
+}
+
+
+class StudyDefinitionError(ValueError):
+    """A study file that cannot be used; ``problems`` holds ``(field path, message)`` pairs."""
+
+    def __init__(self, problems: list[tuple[str, str]], source: str | None = None) -> None:
+        self.problems = problems
+        self.source = source
+        head = f"invalid study definition{f' ({source})' if source else ''}"
+        lines = [f"{path}: {msg}" for path, msg in problems]
+        super().__init__(f"{head}: {lines[0]}" if len(lines) == 1 else "\n  ".join([f"{head}:", *lines]))
+
+
+class _Located(ValueError):
+    """A cross-field problem raised by a model validator, carrying paths relative to that model."""
+
+    def __init__(self, problems: list[tuple[tuple[str | int, ...], str]]) -> None:
+        super().__init__("; ".join(f"{_path(loc)}: {msg}" for loc, msg in problems))
+        self.problems = problems
+
+
+def _inside_workspace(p: tuple[float, float]) -> tuple[float, float]:
+    if max(abs(p[0]), abs(p[1])) > WORKSPACE:
+        raise ValueError(f"must lie inside the workspace [-{WORKSPACE:g}, {WORKSPACE:g}]^2, got {list(p)}")
+    return p
+
+
+def _pair(value: Any) -> Any:
+    if not isinstance(value, list | tuple) or len(value) != 2:
+        raise ValueError(f"must be a point [x, y], got {value!r}")
+    return value
+
+
+def _unique(values: tuple[str, ...]) -> tuple[str, ...]:
+    if not values:
+        raise ValueError("needs at least one entry")
+    dup = sorted({v for v in values if values.count(v) > 1})
+    if dup:
+        raise ValueError(f"duplicate entries: {', '.join(dup)}")
+    return values
+
+
+def _user_axes(axes: tuple[str, ...]) -> tuple[str, ...]:
+    if len(set(axes)) >= len(AXES):
+        raise ValueError(f"the policy must keep at least one axis; the participant cannot control all of {AXES}")
+    return axes
+
+
+def _matching(pattern: str, what: str) -> AfterValidator:
+    def check(text: str) -> str:
+        if not re.fullmatch(pattern, text):
+            raise ValueError(f"must be {what}, got {text!r}")
+        return text
+
+    return AfterValidator(check)
+
+
+Coord = Annotated[float, Field(ge=-ARENA, le=ARENA, allow_inf_nan=False)]
+Point = Annotated[tuple[Coord, Coord], BeforeValidator(_pair)]
+"""``[x, y]``, finite and inside the arena."""
+Goal = Annotated[Point, AfterValidator(_inside_workspace)]
+Unit = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
+Text = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1)]
+ItemId = Annotated[str, _matching(r"[a-z][a-z0-9_]{0,39}", "a lowercase letter then up to 39 of a-z, 0-9, _")]
+Slug = Annotated[str, _matching(r"(?=.{3,64}$)[a-z0-9]+(-[a-z0-9]+)*", "3-64 of a-z, 0-9 and single inner hyphens")]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Familiarisation(_Model):
+    """Autonomous rollouts the participant watches; together they are the participant's history D."""
+
+    rollouts: int = Field(10, ge=1, le=500)
+    """How many rollouts the participant watches."""
+    seed: int = Field(0, ge=0)
+    """Seed from which the rollouts' starts and goals are drawn (the same for every participant)."""
+    playback_speed: float = Field(1.0, gt=0.0, le=10.0)
+    """Multiple of real time at which rollouts are animated."""
+    show_trails: bool = True
+    """Whether the robot leaves a trail of where it went."""
+
+
+class Layout(_Model):
+    """A task layout: where the robot starts, the subgoals to visit in order, and the goal."""
+
+    start: Point
+    goal: Goal
+    subgoals: tuple[Point, ...] = ()
+
+
+class PredictionTrial(Layout):
+    """The robot stands at ``start``; the participant predicts where it is after ``steps_ahead`` steps."""
+
+    user_command: dict[Axis, Unit]
+    """The participant's control value on each of their axes, as they are told it."""
+    steps_ahead: int = Field(10, ge=1, le=200)
+    condition: Literal["naive", "ioda", "always-project", "each"] = "each"
+    """The condition whose policy moves the robot; ``each`` repeats the trial once per condition."""
+    show_outcome: bool = True
+    """Whether the true outcome is shown after the click."""
+
+
+class Teleop(_Model):
+    """Partitioned-control trials; every layout is run once in each condition block."""
+
+    trials: tuple[Layout, ...] = Field(min_length=1)
+    time_limit_s: float = Field(30.0, gt=0.0, le=600.0)
+    countdown_s: float = Field(3.0, ge=0.0, le=30.0)
+
+
+class LikertItem(_Model):
+    """A Likert item answered with an integer from 1 to ``points``."""
+
+    kind: Literal["likert"]
+    id: ItemId
+    prompt: Text
+    points: Literal[5, 7] = 7
+    low: Text = "Strongly disagree"
+    high: Text = "Strongly agree"
+
+
+class NasaTlxItem(_Model):
+    """Raw NASA-TLX (no pairwise weighting); expands to its six subscales, ids ``<id>.<subscale>``."""
+
+    kind: Literal["nasa_tlx"]
+    id: ItemId = "tlx"
+
+    def subscales(self) -> tuple[TlxSubscale, ...]:
+        """The six subscale questions, each answered 0-100 in steps of 5."""
+        return tuple(
+            TlxSubscale(id=f"{self.id}.{name}", subscale=name, title=title, prompt=prompt)
+            for name, (title, prompt) in TLX_SUBSCALES.items()
+        )
+
+
+class TlxSubscale(_Model):
+    """One expanded NASA-TLX subscale (not written in YAML; made by :meth:`NasaTlxItem.subscales`)."""
+
+    kind: Literal["tlx_subscale"] = "tlx_subscale"
+    id: str
+    subscale: TlxSubscaleName
+    title: str
+    prompt: str
+
+    @property
+    def anchors(self) -> tuple[str, str]:
+        """Labels of the 0 and 100 ends; performance runs from good to bad, as in the original."""
+        return ("Perfect", "Failure") if self.subscale == "performance" else ("Very low", "Very high")
+
+
+class TextItem(_Model):
+    """A free-text answer of at most ``max_length`` characters."""
+
+    kind: Literal["text"]
+    id: ItemId
+    prompt: Text
+    max_length: int = Field(1000, ge=1, le=10_000)
+
+
+Item = Annotated[LikertItem | NasaTlxItem | TextItem, Field(discriminator="kind")]
+Question = LikertItem | TlxSubscale | TextItem
+"""What a participant answers: an item, with NASA-TLX expanded to its subscales."""
+
+
+def expand_items(items: tuple[Item, ...]) -> tuple[Question, ...]:
+    """The questions of a questionnaire in order, NASA-TLX items expanded to their six subscales."""
+    return tuple(q for item in items for q in (item.subscales() if isinstance(item, NasaTlxItem) else (item,)))
+
+
+def _check_ids(items: tuple[Item, ...]) -> tuple[Item, ...]:
+    seen: dict[str, int] = {}
+    problems: list[tuple[tuple[str | int, ...], str]] = []
+    for i, item in enumerate(items):
+        if item.id in seen:
+            problems.append(((i, "id"), f"duplicate item id {item.id!r} (first used by item [{seen[item.id]}])"))
+        seen.setdefault(item.id, i)
+    if problems:
+        raise _Located(problems)
+    return items
+
+
+Items = Annotated[tuple[Item, ...], AfterValidator(_check_ids)]
+
+
+class Questionnaires(_Model):
+    """Questionnaires after each condition block and at the very end."""
+
+    after_block: Items = ()
+    final: Items = ()
+
+
+class Instructions(_Model):
+    """Markdown shown before each phase, written for a lay participant."""
+
+    familiarisation: Text
+    prediction: Text
+    teleop: Text
+
+
+class Completion(_Model):
+    """How a participant proves completion: a code to paste, or a redirect (Prolific style); exactly one."""
+
+    code: Annotated[str, _matching(r"[A-Za-z0-9_-]{1,64}", "1-64 of A-Z, a-z, 0-9, _, -")] | None = None
+    redirect_url: str | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> Completion:
+        if (self.code is None) == (self.redirect_url is None):
+            raise ValueError("give exactly one of 'code' or 'redirect_url'")
+        url = urlsplit(self.redirect_url or "https://ok")
+        if url.scheme not in ("http", "https") or not url.netloc:
+            raise _Located([(("redirect_url",), "must be an absolute http(s) URL")])
+        return self
+
+
+class StudyDefinition(_Model):
+    """A whole within-subjects study, as declared in its YAML file."""
+
+    slug: Slug
+    """URL-safe identifier used in the join link."""
+    title: Text
+    description: str = ""
+    conditions: Annotated[tuple[Condition, ...], AfterValidator(_unique)]
+    policy_variant: PolicyVariant
+    user_axes: Annotated[tuple[Axis, ...], AfterValidator(_unique), AfterValidator(_user_axes)] = ("x",)
+    """Axes the participant controls; the policy controls the rest, so not all of them."""
+    familiarisation: Familiarisation = Familiarisation()
+    predictions: tuple[PredictionTrial, ...] = ()
+    teleop: Teleop
+    control_rate_hz: int = Field(20, ge=1, le=60)
+    questionnaires: Questionnaires = Questionnaires()
+    consent: Text
+    instructions: Instructions
+    completion: Completion
+
+    @model_validator(mode="after")
+    def _cross_check(self) -> StudyDefinition:
+        problems: list[tuple[tuple[str | int, ...], str]] = []
+        for i, trial in enumerate(self.predictions):
+            if trial.condition != "each" and trial.condition not in self.conditions:
+                problems.append((("predictions", i, "condition"), f"{trial.condition!r} is not a study condition"))
+            if set(trial.user_command) != set(self.user_axes):
+                want = ", ".join(self.user_axes)
+                problems.append((("predictions", i, "user_command"), f"needs exactly the user axes ({want})"))
+        if problems:
+            raise _Located(problems)
+        return self
+
+    def to_yaml(self) -> str:
+        """The normalised definition (defaults filled in) as YAML that :func:`load_study` reads back."""
+        data = self.model_dump(mode="json")
+        return yaml.dump(data, Dumper=_Dumper, default_flow_style=None, sort_keys=False, allow_unicode=True, width=100)
+
+    @property
+    def sha256(self) -> str:
+        """Hex digest of the normalised definition; equal files up to formatting and defaults hash equal."""
+        text = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def load_study(source: str | os.PathLike[str] | Mapping[str, Any]) -> StudyDefinition:
+    """Read and validate a study.
+
+    Args:
+        source: a path (``Path``, or a one-line string ending in ``.yaml``/``.yml``), YAML text, or an
+            already parsed mapping.
+
+    Raises:
+        StudyDefinitionError: the file is missing, is not YAML, or does not validate; every problem is named.
+    """
+    name = None
+    if isinstance(source, os.PathLike) or (isinstance(source, str) and _looks_like_path(source)):
+        name = str(source)
+        try:
+            source = Path(source).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise StudyDefinitionError([("<file>", f"cannot read: {exc}")], name) from None
+    if isinstance(source, str):
+        try:
+            data = yaml.load(source, Loader=_StrictLoader)  # a SafeLoader subclass, so no arbitrary objects
+        except yaml.MarkedYAMLError as exc:
+            mark = exc.problem_mark
+            where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "<yaml>"
+            raise StudyDefinitionError([(where, f"malformed YAML: {exc.problem or exc}")], name) from None
+        except yaml.YAMLError as exc:
+            raise StudyDefinitionError([("<yaml>", f"malformed YAML: {exc}")], name) from None
+    else:
+        data = source
+    if not isinstance(data, Mapping):
+        got = "an empty document" if data is None else f"a {type(data).__name__}"
+        raise StudyDefinitionError([("<study>", f"must be a mapping of fields, got {got}")], name)
+    try:
+        return StudyDefinition.model_validate(data)
+    except ValidationError as exc:
+        raise StudyDefinitionError(_problems(exc), name) from None
+
+
+def _looks_like_path(text: str) -> bool:
+    # one-line YAML such as "slug: a.yaml" is text, not a path
+    return "\n" not in text and ": " not in text and text.strip().lower().endswith((".yaml", ".yml"))
+
+
+def _path(loc: tuple[str | int, ...]) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else f".{part}" if out else str(part)
+    return out or "<study>"
+
+
+_TAGS = {"likert", "nasa_tlx", "text"}
+
+
+def _problems(exc: ValidationError) -> list[tuple[str, str]]:
+    problems: list[tuple[str, str]] = []
+    for err in exc.errors():
+        raw: tuple[str | int, ...] = tuple(err["loc"])
+        # pydantic puts the union tag and a "[key]" marker in the loc; neither is a field the author wrote
+        loc = tuple(p for i, p in enumerate(raw) if p != "[key]" and not (p in _TAGS and isinstance(raw[i - 1], int)))
+        located = err.get("ctx", {}).get("error")
+        if isinstance(located, _Located):
+            problems += [(_path(loc + rel), msg) for rel, msg in located.problems]
+        elif err["type"] in ("union_tag_invalid", "union_tag_not_found"):
+            problems.append((_path((*loc, "kind")), f"must be one of: {', '.join(sorted(_TAGS))}"))
+        elif err["type"] == "extra_forbidden":
+            problems.append((_path(loc), _unknown_field(raw)))
+        else:
+            msg = err["msg"].removeprefix("Value error, ").replace("valid tuple", "list").replace("Tuple", "List")
+            problems.append((_path(loc), f"invalid key: {msg}" if "[key]" in raw else msg))
+    return problems
+
+
+def _unknown_field(loc: tuple[str | int, ...]) -> str:
+    models: list[type[BaseModel]] = [StudyDefinition]
+    for part in loc[:-1]:
+        if isinstance(part, int):
+            continue
+        tagged = [m for m in models if "kind" in m.model_fields and part in get_args(m.model_fields["kind"].annotation)]
+        fields = [m.model_fields[part].annotation for m in models if part in m.model_fields]
+        models = tagged or [m for f in fields for m in _models_in(f)]
+    allowed = sorted({n for m in models for n in m.model_fields if n != "kind"})
+    close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else f"; expected one of: {', '.join(allowed)}" if allowed else ""
+    return f"unknown field{hint}"
+
+
+def _models_in(tp: Any) -> list[type[BaseModel]]:
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return [tp]
+    return [m for arg in get_args(tp) for m in _models_in(arg)]
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """SafeLoader that refuses duplicate keys, which PyYAML would silently resolve to the last one."""
+
+
+def _mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    seen: set[Any] = set()
+    for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue  # '<<: *anchor' keys may be overridden on purpose
+        key = loader.construct_object(key_node)
+        if isinstance(key, str | int | float | bool):  # anything else is refused below, with its position
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+            seen.add(key)
+    return loader.construct_mapping(node)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping)
+
+
+class _Dumper(yaml.SafeDumper):
+    """Writes multi-line text (consent, instructions) as readable block scalars."""
+
+
+def _str(dumper: yaml.SafeDumper, text: str) -> yaml.ScalarNode:
+    return dumper.represent_scalar("tag:yaml.org,2002:str", text, style="|" if "\n" in text else None)
+
+
+_Dumper.add_representer(str, _str)
+_Dumper.add_representer(tuple, yaml.SafeDumper.represent_list)

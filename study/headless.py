@@ -1,0 +1,104 @@
+"""Scripted participants that walk a whole study through the same session logic as the browser.
+
+A scripted participant accepts consent, watches every rollout, predicts with the paper's model of
+the user (W: the robot does what it did in the nearest state of the participant's D, plus their
+own command) blurred by click noise, teleoperates with the scripted user, and answers the
+questionnaires from how their block went. Everything lands in the same rows as a browser session.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from policies.envs import task as task_math
+from policies.projection import Projector
+from policies.users import ScriptedUser, UserConfig
+from study.definition import LikertItem, TextItem, TlxSubscale
+from study.records import RecordSink
+from study.session import ParticipantSession
+from study.teleop import TeleopTrial
+
+
+@dataclass(frozen=True)
+class ScriptedParticipantConfig:
+    seed: int = 0
+    click_noise: float = 0.05
+    """Std of the predicted click around W's prediction (world units)."""
+    tremor_std: float = 0.1
+    lag_steps: int = 2
+
+
+def expected_position(
+    session: ParticipantSession, start: np.ndarray, goal: np.ndarray, command: np.ndarray, steps: int
+) -> np.ndarray:
+    """W iterated ``steps`` times: at each state, the action recorded at the nearest state of D."""
+    history = session.task.seen_history(session.participant.watched)
+    projector = Projector(history.states, session.task.bundle.projection)
+    pos = np.asarray(start, float).copy()
+    for _ in range(steps):
+        _, idx = projector.nearest(np.concatenate([pos, goal]))
+        pos = task_math.move(pos, session.task.partition.combine(command, history.actions[int(idx)]))
+    return pos
+
+
+def scripted_command(trial: TeleopTrial, user: ScriptedUser) -> np.ndarray:
+    """The scripted user's command for the trial's current state."""
+    env = trial.env
+    return user.command(env.pos, env.goal, env.subgoals, env.reached)[0]
+
+
+def drive_teleop(trial: TeleopTrial, user: ScriptedUser, sink: RecordSink) -> None:
+    """Run a trial to its end with a scripted user, as fast as the machine allows."""
+    while not trial.done:
+        record, _ = trial.tick(scripted_command(trial, user))
+        sink.submit(record)
+
+
+def run_participant(session: ParticipantSession, config: ScriptedParticipantConfig) -> None:
+    """Walk the session from wherever it stands to the completion step."""
+    rng = np.random.default_rng(config.seed)
+    user = ScriptedUser(UserConfig(tremor_std=config.tremor_std, lag_steps=config.lag_steps, seed=config.seed))
+    block_results: dict[int, list[bool]] = {}
+    while not session.finished:
+        phase = session.step.phase
+        if phase in ("consent", "instructions"):
+            session.accept()
+        elif phase == "familiarisation":
+            session.finish_rollout()
+        elif phase == "prediction":
+            prompt = session.prediction()
+            guess = expected_position(
+                session,
+                np.array(prompt.trial.start),
+                np.array(prompt.trial.goal),
+                prompt.command,
+                prompt.trial.steps_ahead,
+            )
+            session.submit_prediction(guess + rng.normal(0, config.click_noise, 2))
+        elif phase == "teleop":
+            block = session.step.block or 0
+            trial = session.start_teleop()
+            user.reset()
+            drive_teleop(trial, user, session.store.steps)
+            block_results.setdefault(block, []).append(trial.outcome == "success")
+            session.finish_teleop(trial)
+        elif phase in ("questionnaire", "final_questionnaire"):
+            rate = np.mean(block_results.get(session.step.block or 0, [True])) if phase == "questionnaire" else 0.5
+            session.submit_answers(scripted_answers(session, float(rate), rng))
+
+
+def scripted_answers(session: ParticipantSession, success_rate: float, rng: np.random.Generator) -> dict[str, object]:
+    """Answers that follow how the block went: more success, higher agreement and lower workload."""
+    answers: dict[str, object] = {}
+    for q in session.questions():
+        if isinstance(q, LikertItem):
+            centre = 1 + (q.points - 1) * success_rate
+            answers[q.id] = int(np.clip(round(centre + rng.normal(0, 0.7)), 1, q.points))
+        elif isinstance(q, TlxSubscale):
+            load = 20 + 60 * (1 - success_rate) + rng.normal(0, 8)
+            answers[q.id] = int(np.clip(round(load / 5) * 5, 0, 100))
+        elif isinstance(q, TextItem):
+            answers[q.id] = "scripted participant"
+    return answers

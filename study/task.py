@@ -1,0 +1,98 @@
+"""The task a study runs, seen from the study: rollouts to watch, a participant's D, controllers.
+
+A participant's D is exactly the familiarisation rollouts they watched: episodes of the shipped
+history, drawn by each rollout's seed. IODA projects onto that D. The detector is the shipped Deep
+SVDD, fitted on the full history, of which the watched rollouts are a sample.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from policies.bundle import Bundle, load_bundle
+from policies.controllers import Controller, make_controller
+from policies.envs import SPEC, GoalNav2DVec, task
+from policies.history import History
+from policies.partition import Partition
+from policies.projection import Projector
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """Where the robot went in a prediction trial: every position from the start, k steps on."""
+
+    path: np.ndarray
+
+    @property
+    def final(self) -> np.ndarray:
+        return self.path[-1]
+
+
+class StudyTask:
+    """One policy variant's artefacts, shared read-only by every participant of a study."""
+
+    def __init__(self, bundle: Bundle, partition: Partition) -> None:
+        self.bundle = bundle
+        self.partition = partition
+        self._slices = bundle.history.episode_slices()
+        self._episode_ids = np.array([int(bundle.history.episode[s.start]) for s in self._slices])
+
+    @classmethod
+    def load(cls, variant: str, user_axes: Sequence[str]) -> StudyTask:
+        return cls(_bundle(variant), Partition.of(user_axes))
+
+    @property
+    def variant(self) -> str:
+        return self.bundle.variant
+
+    def episode_for(self, seed: int) -> int:
+        """The shipped episode that familiarisation rollout ``seed`` shows."""
+        return int(self._episode_ids[np.random.default_rng(seed).integers(len(self._episode_ids))])
+
+    def rollout(self, episode: int) -> np.ndarray:
+        """The states of one shipped episode, plus its final state: (T+1, d)."""
+        h = self.bundle.history
+        s = self._slices[int(np.searchsorted(self._episode_ids, episode))]
+        return np.vstack([h.states[s], h.next_states[s.stop - 1]])
+
+    def seen_history(self, episodes: Sequence[int]) -> History:
+        if not episodes:
+            raise ValueError("a participant's history is empty: they have watched no rollout yet")
+        return self.bundle.history.select(np.asarray(episodes))
+
+    def controller(self, condition: str, episodes: Sequence[int]) -> Controller:
+        """The condition's controller, projecting onto what this participant has seen."""
+        projector = Projector(self.seen_history(episodes).states, self.bundle.projection)
+        return make_controller(condition, self.bundle.actor, self.bundle.svdd, projector)
+
+    def outcome(
+        self,
+        controller: Controller,
+        start: Sequence[float],
+        goal: Sequence[float],
+        user_command: np.ndarray,
+        steps: int,
+    ) -> Outcome:
+        """The true outcome of a prediction trial: ``steps`` ticks of u∘a from ``start``."""
+        env = GoalNav2DVec(self.bundle.variant)  # type: ignore[arg-type]
+        obs = env.reset(np.array([start], float), np.array([goal], float), novel=True)
+        path = [env.pos[0].copy()]
+        for _ in range(steps):
+            a = controller.decide(obs).action
+            obs = env.step(self.partition.combine(user_command[None, :], a)).obs
+            path.append(env.pos[0].copy())
+            env.done[:] = False  # the trial asks where the robot is after k steps, goal or not
+        return Outcome(np.array(path))
+
+
+def inside_workspace(pos: Sequence[float]) -> bool:
+    return bool(task.inside(np.asarray(pos, float), SPEC))
+
+
+@lru_cache(maxsize=4)
+def _bundle(variant: str) -> Bundle:
+    return load_bundle(variant)

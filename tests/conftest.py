@@ -1,0 +1,33 @@
+"""Shared fixtures: a small synthetic actor and history, so unit tests need no shipped artefact."""
+
+from __future__ import annotations
+
+from itertools import pairwise
+
+import numpy as np
+import pytest
+
+from policies.actor import NumpyActor
+from policies.history import History
+
+
+def random_actor(state_dim: int = 4, hidden: int = 16, seed: int = 0) -> NumpyActor:
+    rng = np.random.default_rng(seed)
+    dims = [state_dim, hidden, hidden, 2]
+    ws = tuple(rng.normal(0, 0.5, (a, b)) for a, b in pairwise(dims))
+    bs = tuple(rng.normal(0, 0.1, b) for b in dims[1:])
+    return NumpyActor(ws, bs)
+
+
+@pytest.fixture
+def actor() -> NumpyActor:
+    return random_actor()
+
+
+@pytest.fixture
+def history() -> History:
+    """500 states inside the workspace in 50 'episodes'."""
+    rng = np.random.default_rng(1)
+    states = rng.uniform(-0.9, 0.9, size=(500, 4))
+    actions = rng.uniform(-1, 1, size=(500, 2))
+    return History(states, actions, states + 0.01, np.repeat(np.arange(50), 10))

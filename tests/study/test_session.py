@@ -1,0 +1,99 @@
+"""The participant session and the scripted participant, on the shipped policies, in memory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from policies.users import ScriptedUser
+from study.answers import AnswerError
+from study.definition import load_study
+from study.design import condition_order
+from study.headless import ScriptedParticipantConfig, run_participant, scripted_command
+from study.memory import MemoryStore
+from study.session import Participant, ParticipantSession, SessionError
+from study.task import StudyTask
+
+DEMO = Path(__file__).resolve().parents[2] / "frontend_assets" / "studies" / "demo.yaml"
+
+
+@pytest.fixture(scope="module")
+def demo():  # type: ignore[no-untyped-def]
+    definition = load_study(DEMO)
+    return definition, StudyTask.load(definition.policy_variant, definition.user_axes)
+
+
+def _session(demo, store: MemoryStore, pid: int = 1, seat: int = 0) -> ParticipantSession:  # type: ignore[no-untyped-def]
+    definition, task = demo
+    return ParticipantSession(definition, task, Participant(pid, condition_order(definition, seat)), store)
+
+
+def test_scripted_participant_walks_the_whole_study(demo) -> None:  # type: ignore[no-untyped-def]
+    definition, _ = demo
+    store = MemoryStore()
+    session = _session(demo, store)
+    run_participant(session, ScriptedParticipantConfig(seed=3))
+    assert session.finished and 1 in store.finished
+    n_fam = definition.familiarisation.rollouts
+    kinds = [t["kind"] for t in store.trials.values()]
+    assert kinds.count("familiarisation") == n_fam
+    assert kinds.count("teleop") == len(definition.teleop.trials) * len(definition.conditions)
+    assert len(store.predictions) == len(definition.predictions) * len(definition.conditions)
+    assert len(session.participant.watched) == len(set(session.participant.watched)) <= n_fam
+    teleop_ids = {tid for tid, t in store.trials.items() if t["kind"] == "teleop"}
+    steps = [r for r in store.steps.records if r.trial_id in teleop_ids]
+    assert steps and all(r.condition in definition.conditions for r in steps)
+    assert all(r.user_action[1] == 0.0 for r in steps)  # the participant owns x only
+    assert {a["questionnaire"] for a in store.answers} == {"after_block:0", "after_block:1", "after_block:2", "final"}
+
+
+def test_teleop_resumes_from_its_last_logged_step(demo) -> None:  # type: ignore[no-untyped-def]
+    store = MemoryStore()
+    session = _session(demo, store)
+    while session.step.phase != "teleop":
+        phase = session.step.phase
+        if phase == "familiarisation":
+            session.finish_rollout()
+        elif phase == "prediction":
+            session.submit_prediction([0.0, 0.0])
+        else:
+            session.accept()
+    trial = session.start_teleop()
+    user = ScriptedUser()
+    for _ in range(25):
+        store.steps.submit(trial.tick(scripted_command(trial, user))[0])
+    position = trial.env.pos[0].copy()
+
+    # A reload: a fresh session object from the stored position, the same trial row, the same state.
+    again = ParticipantSession(session.definition, session.task, session.participant, store)
+    resumed = again.start_teleop()
+    assert resumed.trial_id == trial.trial_id and resumed.t == 25
+    np.testing.assert_allclose(resumed.env.pos[0], position)
+    record, _ = resumed.tick([0.0, 0.0])
+    assert record.t == 26
+
+
+def test_actions_out_of_turn_and_bad_answers_are_refused(demo) -> None:  # type: ignore[no-untyped-def]
+    session = _session(demo, MemoryStore())
+    with pytest.raises(SessionError, match="needs a teleop step"):
+        session.start_teleop()
+    while session.step.phase != "prediction":
+        session.finish_rollout() if session.step.phase == "familiarisation" else session.accept()
+    with pytest.raises(SessionError, match="point on the plane"):
+        session.submit_prediction([float("nan"), 0.0])
+    while session.step.phase != "questionnaire":
+        if session.step.phase == "prediction":
+            session.submit_prediction([0.0, 0.0])
+        elif session.step.phase == "teleop":
+            trial = session.start_teleop()
+            while not trial.done:
+                trial.tick([0.0, 0.0])
+            session.finish_teleop(trial)
+        else:
+            session.accept()
+    with pytest.raises(AnswerError, match="predictable: expected a whole number from 1 to 7"):
+        session.submit_answers({"predictable": 9})
+    with pytest.raises(AnswerError, match="unknown questionnaire item 'hack'"):
+        session.submit_answers({"hack": 1})
