@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
-# The main job, set-up included. Until the study server lands this reproduces the paper's Figure 1.
+# The main job, set-up included: the study platform on the embedded SQLite database.
+# Without ADMIN_TOKEN in the environment (or .env) it starts in dev mode and prints a generated token.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/bootstrap.sh
-exec .venv/bin/ioda figure1 --out "${1:-out/figure1}" --episodes "${EPISODES:-200}"
+if [ -z "${ADMIN_TOKEN:-}" ] && ! grep -qs '^ADMIN_TOKEN=' .env; then
+  exec .venv/bin/ioda serve --dev "$@"
+fi
+exec .venv/bin/ioda serve "$@"

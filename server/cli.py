@@ -100,6 +100,74 @@ def cmd_bench(args: argparse.Namespace) -> None:
     _emit(run_bench(load_bundle(args.variant), BenchConfig(seed=args.seed)), args.json)
 
 
+def cmd_serve(args: argparse.Namespace) -> None:
+    import uvicorn
+
+    from server.app import create_app
+    from server.headless import DEMO_STUDY, study_source
+    from server.settings import Settings
+    from study.definition import load_study
+
+    settings = Settings(dev=True) if args.dev else Settings()
+    try:
+        sources = [study_source(s) for s in (args.study or [str(DEMO_STUDY)])]
+    except FileNotFoundError as exc:
+        raise CliError(str(exc)) from exc
+    slugs = [load_study(src).slug for src in sources]  # validate before anything starts
+    app = create_app(settings, sources)
+    for slug in slugs:
+        print(f"participant link: {settings.public_url}/join/{slug}")
+    print(f"admin API:        {settings.public_url}/docs  (header 'Authorization: Bearer <ADMIN_TOKEN>')")
+    if settings.admin_token_generated:
+        assert settings.admin_token is not None
+        print(f"dev mode, generated admin token: {settings.admin_token.get_secret_value()}")
+    sys.stdout.flush()
+    uvicorn.run(app, host=settings.host, port=settings.http_port, log_level=args.log_level)
+
+
+def cmd_simulate_study(args: argparse.Namespace) -> None:
+    from server.headless import simulate_study, study_source
+    from server.settings import Settings
+
+    try:
+        source = study_source(args.study)
+    except FileNotFoundError as exc:
+        raise CliError(str(exc)) from exc
+    url = args.db or Settings(dev=True).database_url
+    result = simulate_study(url, source, args.participants, seed=args.seed)
+    _emit(
+        {
+            "study": result.slug,
+            "participants": result.participants,
+            "seconds": round(result.seconds, 2),
+            "steps_written": result.steps_written,
+        },
+        args.json,
+    )
+
+
+def cmd_bench_platform(args: argparse.Namespace) -> None:
+    from server.bench_platform import bench_platform
+
+    levels = [int(n) for n in args.participants.split(",")]
+    results = bench_platform(levels, args.seconds, args.db)
+    holding = [r["participants"] for r in results if r["interval_ms_p99"] <= args.p99_limit_ms]
+    summary = {
+        "levels": results,
+        "p99_limit_ms": args.p99_limit_ms,
+        "max_participants_holding": max(holding, default=0),
+    }
+    if args.json:
+        _emit(summary, True)
+        return
+    for r in results:
+        print(
+            f"{r['participants']:>4} participants: step interval p50 {r['interval_ms_p50']:.1f} ms, "
+            f"p99 {r['interval_ms_p99']:.1f} ms, {r['steps_per_s']:.0f} steps/s logged"
+        )
+    print(f"largest level holding p99 <= {args.p99_limit_ms} ms: {summary['max_participants_holding']}")
+
+
 def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -155,19 +223,49 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive, default=100)
     p.add_argument("--seed", type=int, default=0)
 
+    p = add("serve", cmd_serve, "Run the study platform: FastAPI and the viser scene, one public origin.")
+    p.add_argument("--study", action="append", help="a study YAML file (repeatable); default: the demo study")
+    p.add_argument("--dev", action="store_true", help="development mode: generate and print an admin token")
+    p.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"))
+
+    p = add("simulate-study", cmd_simulate_study, "Run scripted participants through a study into the database.")
+    p.add_argument("--study", required=True, help="a study YAML file, or the slug of a shipped study")
+    p.add_argument("--participants", type=_positive, required=True)
+    p.add_argument("--db", help="SQLAlchemy URL (default: DATABASE_URL, else the embedded SQLite file)")
+    p.add_argument("--seed", type=int, default=0)
+
+    p = add("bench-platform", cmd_bench_platform, "Concurrent headless participants in teleop through the server.")
+    p.add_argument("--participants", default="10,25,50", help="comma-separated concurrency levels")
+    p.add_argument("--seconds", type=float, default=20.0, help="teleop time measured per level")
+    p.add_argument("--p99-limit-ms", type=float, default=60.0)
+    p.add_argument("--db", help="SQLAlchemy URL to use instead of a fresh SQLite file per level")
+
     p = add("bench", cmd_bench, "Benchmark the IODA decision and batched simulation.")
     p.add_argument("--variant", choices=VARIANTS, default="exit-penalty")
     p.add_argument("--seed", type=int, default=0)
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _expected_errors() -> tuple[type[BaseException], ...]:
+    """Failures that are the user's input or environment, not bugs: one line each, exit code 2."""
     from policies.artefacts import ArtefactError
 
+    errors: list[type[BaseException]] = [CliError, ArtefactError, ValueError]
+    if "server.settings" in sys.modules or "server.db" in sys.modules:
+        from server.db.crud import CrudError
+        from server.db.engine import DatabaseUrlError
+        from server.platform import PlatformError
+        from server.settings import SettingsError
+
+        errors += [SettingsError, DatabaseUrlError, CrudError, PlatformError]
+    return tuple(errors)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.fn(args)
-    except (CliError, ArtefactError, ValueError) as exc:
+    except _expected_errors() as exc:
         print(f"ioda {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

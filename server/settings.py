@@ -156,6 +156,10 @@ class Settings(DatabaseSettings):
     dev: bool = False
     """Development mode (`IODA_DEV=1`): generates an admin token instead of refusing to start."""
 
+    abandon_after_minutes: float = Field(default=45.0, gt=0)
+    """A participant idle this long, with no scene open, is abandoned and their counterbalancing seat is
+    offered to the next arrival (`IODA_ABANDON_AFTER_MINUTES`)."""
+
     writer: WriterSettings = Field(default_factory=WriterSettings)
     """Step writer tuning (`IODA_WRITER__FLUSH_INTERVAL_MS`, `IODA_WRITER__BATCH_SIZE`, `IODA_WRITER__MAX_PENDING`)."""
 

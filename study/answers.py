@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -40,6 +41,8 @@ def check_answers(questions: Sequence[Question], given: Mapping[str, object]) ->
             number = float(value)  # type: ignore[arg-type]
         except (TypeError, ValueError):
             raise AnswerError(f"{q.id}: expected a number, got {value!r}") from None
+        if not math.isfinite(number):
+            raise AnswerError(f"{q.id}: expected a finite number, got {value!r}")
         if isinstance(q, LikertItem):
             if number != int(number) or not 1 <= number <= q.points:
                 raise AnswerError(f"{q.id}: expected a whole number from 1 to {q.points}, got {value!r}")

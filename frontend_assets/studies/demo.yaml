@@ -9,14 +9,14 @@ description: >-
 
 # always-project projects every state the policy sees onto the history D, in or out of distribution.
 conditions: [naive, ioda, always-project]
-policy_variant: exit-penalty
+policy_variant: return-first
 user_axes: [x]
 control_rate_hz: 20
 
 familiarisation:
   rollouts: 10
   seed: 7
-  playback_speed: 1.0
+  playback_speed: 0.5
   show_trails: true
 
 # Every trial is repeated once per condition ("each", the default), in the participant's order.

@@ -150,6 +150,8 @@ class Participant(Base):
         UniqueConstraint("study_id", "prolific_pid"),  # NULLs are distinct: only Prolific arrivals are deduplicated
         Index(None, "study_id", "status"),
         _one_of("status", ParticipantStatus, "status"),
+        # A withdrawn participant's id is never reused: exports before and after stay unambiguous.
+        {"sqlite_autoincrement": True},
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -180,6 +182,7 @@ class Trial(Base):
     __table_args__ = (
         UniqueConstraint("participant_id", "plan_index", "kind"),
         _one_of("kind", TrialKind, "kind"),
+        {"sqlite_autoincrement": True},
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)

@@ -9,8 +9,10 @@ from __future__ import annotations
 import os
 import uuid
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
+from fastapi.testclient import TestClient
 from sqlalchemy import Engine, create_engine
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import NullPool
@@ -19,6 +21,7 @@ from server.db.crud import create_participant, create_study
 from server.db.engine import make_engine, normalise_url, safe_url, session_factory
 from server.db.migrate import upgrade
 from server.db.models import Study, Trial
+from server.settings import Settings
 
 PG_ENV = "IODA_TEST_POSTGRES_URL"
 N_ROWS = 4
@@ -118,3 +121,28 @@ def trial_ids(sessions: sessionmaker[Session], study: Study) -> list[int]:
         session.add_all(trials)
         session.commit()
         return [trial.id for trial in trials]
+
+
+# -- the app ------------------------------------------------------------------------------------
+ADMIN_TOKEN = "test-admin-token-0123456789abcdef"
+DEMO_STUDY = Path(__file__).resolve().parents[2] / "frontend_assets" / "studies" / "demo.yaml"
+
+
+@pytest.fixture
+def app_settings(db_url: str) -> Settings:
+    """Settings for an app on each backend, with a real (non-default) admin token."""
+    return Settings(database_url=db_url, admin_token=ADMIN_TOKEN, dev=False)
+
+
+@pytest.fixture
+def client(app_settings: Settings) -> Iterator[TestClient]:
+    """The app with the demo study, without the viser scene server (API tests need no browser)."""
+    from server.app import create_app
+
+    with TestClient(create_app(app_settings, [DEMO_STUDY.read_text()], scene=False)) as c:
+        yield c
+
+
+@pytest.fixture
+def admin_headers() -> dict[str, str]:
+    return {"Authorization": f"Bearer {ADMIN_TOKEN}"}

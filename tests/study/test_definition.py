@@ -178,7 +178,7 @@ def test_missing_file(tmp_path: Path) -> None:
 def test_demo_loads_from_path(demo_path: Path, as_str: bool) -> None:
     study = load_study(str(demo_path) if as_str else demo_path)
     assert study.conditions == ("naive", "ioda", "always-project")
-    assert study.policy_variant == "exit-penalty"
+    assert study.policy_variant == "return-first"
     assert study.user_axes == ("x",)
     assert study.familiarisation.rollouts == 10
     assert len(study.teleop.trials) == 3

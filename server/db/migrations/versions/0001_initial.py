@@ -68,6 +68,7 @@ def upgrade() -> None:
         sa.PrimaryKeyConstraint("id", name=op.f("pk_participant")),
         sa.UniqueConstraint("study_id", "prolific_pid", name=op.f("uq_participant_study_id_prolific_pid")),
         sa.UniqueConstraint("token", name=op.f("uq_participant_token")),
+        sqlite_autoincrement=True,
     )
     op.create_index(op.f("ix_participant_study_id_status"), "participant", ["study_id", "status"])
 
@@ -114,6 +115,7 @@ def upgrade() -> None:
         sa.UniqueConstraint(
             "participant_id", "plan_index", "kind", name=op.f("uq_trial_participant_id_plan_index_kind")
         ),
+        sqlite_autoincrement=True,
     )
     op.create_table(
         "step",

@@ -1,0 +1,265 @@
+// The participant shell: keeps the page on the participant's current step.
+// Vanilla JS, no build step, no CDN. The server renders every step's HTML; this script swaps it in,
+// sends the participant's actions to /api/session/*, hands the token to the 3-D scene and keeps the
+// scene mounted across consecutive scene steps.
+(() => {
+  "use strict";
+
+  const TOKEN_KEY = "viser-user:ioda-token"; // viser's localStorage namespace + the scene's key
+  const SCENE = new Set(["familiarisation", "prediction", "teleop"]);
+  const FINAL = new Set(["done", "ended"]);
+  const POLL_SCENE_MS = 1000; // the scene advances these phases itself
+  const POLL_PAGE_MS = 5000; // elsewhere only another tab can move the session on
+  const CAMERA_KEYS = new Set(["w", "a", "s", "d", "q", "e", "arrowup", "arrowdown", "arrowleft", "arrowright"]);
+
+  const main = document.getElementById("main");
+  const statusEl = document.getElementById("status");
+  let shown = { offset: Number(document.body.dataset.offset), phase: document.body.dataset.phase };
+  let busy = false;
+  let pollTimer = 0;
+
+  function say(text, problem) {
+    statusEl.textContent = text;
+    statusEl.classList.toggle("problem", Boolean(problem));
+  }
+
+  async function call(method, path, body) {
+    const init = { method, credentials: "same-origin", cache: "no-store", headers: { Accept: "application/json" } };
+    if (body !== undefined) {
+      init.headers["Content-Type"] = "application/json";
+      init.body = JSON.stringify(body);
+    }
+    const res = await fetch(path, init);
+    let data = null;
+    try { data = await res.json(); } catch (_) { data = null; }
+    return { status: res.status, data };
+  }
+
+  function storeToken(state) {
+    if (!state.token) return;
+    try { localStorage.setItem(TOKEN_KEY, state.token); } catch (_) { /* storage blocked: the scene says so */ }
+  }
+
+  function showProgress(state) {
+    const text = document.getElementById("progress-text");
+    if (text.textContent !== state.progress.text) text.textContent = state.progress.text;
+    const bar = document.getElementById("progress-bar");
+    bar.max = Math.max(state.progress.steps, 1);
+    bar.value = state.progress.step;
+    document.title = state.progress.label + " · " + state.study.title;
+  }
+
+  function lost() {
+    clearTimeout(pollTimer);
+    main.innerHTML = '<section class="step"><h1 tabindex="-1">Please use your study link</h1>' +
+      "<p>This browser has no active study session. Open the link you were given to join the study.</p></section>";
+    main.querySelector("h1").focus();
+  }
+
+  // -- the scene ----------------------------------------------------------------------------------
+  function mountScene(state) {
+    const frame = main.querySelector("iframe[data-scene]");
+    if (!frame || frame.getAttribute("src")) return;
+    storeToken(state); // the scene reads it from localStorage when it connects
+    frame.addEventListener("load", () => watchKeys(frame.contentWindow));
+    const ws = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/scene/ws";
+    frame.src = "/scene/?websocket=" + encodeURIComponent(ws);
+  }
+
+  // Teleop keys J / L go to /scene/control; viser's own camera keys are swallowed so the view stays put.
+  let control = null;
+  let sent = 0;
+  const held = new Set();
+
+  function openControl() {
+    const url = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/scene/control";
+    control = new WebSocket(url);
+    control.addEventListener("close", () => {
+      control = null;
+      if (shown.phase === "teleop") setTimeout(() => { if (!control && shown.phase === "teleop") openControl(); }, 1000);
+    });
+  }
+
+  function updateControl() {
+    if (shown.phase === "teleop" && !control) openControl();
+    if (shown.phase !== "teleop" && control) { const c = control; control = null; c.close(); }
+  }
+
+  function send(value) {
+    if (value === sent) return;
+    sent = value;
+    if (control && control.readyState === WebSocket.OPEN) control.send(JSON.stringify({ value }));
+  }
+
+  function onKey(event) {
+    const key = (event.key || "").toLowerCase();
+    const t = event.target;
+    const typing = t && (t.closest && t.closest("input, textarea, select, [role=slider], [contenteditable]"));
+    if (CAMERA_KEYS.has(key) && SCENE.has(shown.phase) && event.view !== window && !typing) {
+      event.stopImmediatePropagation(); // inside the scene frame: keep viser's camera from moving
+      event.preventDefault();
+      return;
+    }
+    if ((key !== "j" && key !== "l") || shown.phase !== "teleop" || typing) return;
+    event.preventDefault();
+    if (event.type === "keydown") { if (event.repeat) return; held.add(key); } else { held.delete(key); }
+    send((held.has("l") ? 1 : 0) - (held.has("j") ? 1 : 0));
+  }
+
+  function release() { held.clear(); send(0); }
+
+  function watchKeys(win) {
+    try {
+      win.addEventListener("keydown", onKey, true);
+      win.addEventListener("keyup", onKey, true);
+      win.addEventListener("blur", release);
+    } catch (_) { /* not same-origin: the scene's own controls still work */ }
+  }
+
+  // -- rendering ----------------------------------------------------------------------------------
+  function render(state) {
+    storeToken(state);
+    showProgress(state);
+    if (state.offset === shown.offset && state.phase === shown.phase) return;
+    const keepScene = SCENE.has(shown.phase) && state.scene && main.querySelector("iframe[data-scene]");
+    shown = { offset: state.offset, phase: state.phase };
+    document.body.dataset.phase = state.phase;
+    document.body.dataset.offset = String(state.offset);
+    document.body.classList.toggle("scene-mode", state.scene);
+    if (keepScene) {
+      // No reload between trials: only the heading and the instruction line change.
+      const section = main.querySelector(".step");
+      section.dataset.phase = state.phase;
+      section.dataset.offset = String(state.offset);
+      section.querySelector("h1").textContent = state.page.heading;
+      section.querySelector("#scene-instruction").textContent = state.page.instruction;
+    } else {
+      main.innerHTML = state.html;
+      mountScene(state);
+      main.querySelector("h1").focus();
+      const link = main.querySelector("[data-redirect]");
+      if (link) setTimeout(() => location.assign(link.href), 4000);
+    }
+    updateControl();
+  }
+
+  async function refresh() {
+    try {
+      const r = await call("GET", "/api/session?html=true");
+      if (r.status === 401) { lost(); return null; }
+      if (r.status !== 200) return null;
+      if (!busy) { render(r.data); mountScene(r.data); } // mountScene: a no-op once the frame has its src
+      if (statusEl.textContent.startsWith("Connection lost")) say("");
+      return r.data;
+    } catch (_) {
+      say("Connection lost. Trying again…", true);
+      return null;
+    }
+  }
+
+  function schedule() {
+    clearTimeout(pollTimer);
+    if (FINAL.has(shown.phase)) return;
+    pollTimer = setTimeout(async () => { await refresh(); schedule(); }, SCENE.has(shown.phase) ? POLL_SCENE_MS : POLL_PAGE_MS);
+  }
+
+  async function act(path, body) {
+    if (busy) return null;
+    busy = true;
+    const buttons = [...main.querySelectorAll("button")];
+    buttons.forEach((b) => { b.disabled = true; });
+    try {
+      const r = await call("POST", path + "?offset=" + shown.offset + "&html=true", body);
+      if (r.status === 200) { say(""); busy = false; render(r.data); schedule(); }
+      else if (r.status === 401) lost();
+      else if (r.status === 409 || r.status === 410) {
+        say(r.status === 409 ? "This page was out of date, so it now shows where you are." : "", r.status === 409);
+        busy = false;
+        await refresh();
+      } else if (r.status !== 422) say((r.data && r.data.detail) || "Something went wrong. Please try again.", true);
+      return r;
+    } catch (_) {
+      say("Could not reach the study server. Please check your connection and try again.", true);
+      return null;
+    } finally {
+      busy = false;
+      buttons.forEach((b) => { b.disabled = false; });
+    }
+  }
+
+  // -- questionnaires -----------------------------------------------------------------------------
+  function setError(item, text) {
+    item.classList.toggle("invalid", Boolean(text));
+    item.querySelector(".error").textContent = text;
+  }
+
+  async function submitForm(form) {
+    const answers = {};
+    const missing = [];
+    form.querySelectorAll("[data-item]").forEach((item) => {
+      const id = item.dataset.item;
+      const area = item.querySelector("textarea");
+      if (area) { answers[id] = area.value; return; }
+      const checked = item.querySelector("input:checked");
+      if (checked) { answers[id] = Number(checked.value); setError(item, ""); }
+      else { missing.push(item); setError(item, "Please choose an answer."); }
+    });
+    if (missing.length) {
+      say(missing.length === 1 ? "One question still needs an answer." : missing.length + " questions still need an answer.", true);
+      missing[0].querySelector("input").focus();
+      return;
+    }
+    const r = await act("/api/session/answers", answers);
+    if (r && r.status === 422) {
+      const detail = r.data && typeof r.data.detail === "string" ? r.data.detail : "Some answers could not be read.";
+      const item = r.data && r.data.item ? form.querySelector('[data-item="' + CSS.escape(r.data.item) + '"]') : null;
+      if (item) { setError(item, detail); (item.querySelector("input, textarea") || item).focus(); }
+      say(detail, true);
+    }
+  }
+
+  async function copyCode() {
+    const code = main.querySelector("#completion-code");
+    let ok = false;
+    try { await navigator.clipboard.writeText(code.textContent.trim()); ok = true; } catch (_) {
+      const range = document.createRange(); // http on a LAN host has no clipboard API: select and copy
+      range.selectNodeContents(code);
+      const sel = window.getSelection();
+      sel.removeAllRanges();
+      sel.addRange(range);
+      try { ok = document.execCommand("copy"); } catch (_) { ok = false; }
+    }
+    say(ok ? "Code copied." : "Please copy the code by hand: it is selected.");
+  }
+
+  main.addEventListener("click", (event) => {
+    const button = event.target.closest("[data-action]");
+    if (!button) return;
+    const confirm = main.querySelector("#decline-confirm");
+    switch (button.dataset.action) {
+      case "consent": act("/api/session/consent"); break;
+      case "continue": act("/api/session/continue"); break;
+      case "decline": act("/api/session/decline"); break;
+      case "ask-decline": confirm.hidden = false; confirm.querySelector("button").focus(); break;
+      case "cancel-decline": confirm.hidden = true; main.querySelector('[data-action="ask-decline"]').focus(); break;
+      case "copy": copyCode(); break;
+      default: break;
+    }
+  });
+  main.addEventListener("submit", (event) => { event.preventDefault(); submitForm(event.target); });
+  main.addEventListener("change", (event) => {
+    const item = event.target.closest("[data-item]");
+    if (item) setError(item, "");
+  });
+  document.addEventListener("keydown", onKey, true);
+  document.addEventListener("keyup", onKey, true);
+  window.addEventListener("blur", release);
+
+  // Start: the token goes to localStorage before the scene frame (if any) gets its src.
+  document.body.classList.toggle("scene-mode", SCENE.has(shown.phase));
+  (async () => {
+    await refresh(); // stores the token, then gives the server-rendered scene frame its src
+    updateControl();
+    schedule();
+  })();
+})();

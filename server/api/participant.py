@@ -1,0 +1,300 @@
+"""The participant's routes: the join link, the session shell page and its JSON API, static files.
+
+``GET /join/{slug}`` sets the participant's token cookie (HttpOnly) and sends them to ``/session``.
+The shell page reads ``GET /api/session``, which gives the token back to its owner so the page can
+put it into ``localStorage["viser-user:ioda-token"]`` for the scene. Nothing here ever returns a
+condition name: steps are described by their blind labels ("Robot B") only.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, HTTPException, Query, Request
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
+from pydantic import StrictFloat, StrictInt, StrictStr
+
+from server.db import crud
+from server.deps import TOKEN_COOKIE, PlatformDep, TokenDep
+from server.pages import SCENE_PHASES, STATIC, ended_content, message_page, page_content, session_page, step_view
+from server.platform import LiveSession, Platform, PlatformError
+from study.answers import AnswerError
+from study.definition import LikertItem, TextItem, TlxSubscale
+from study.session import SessionError
+
+router = APIRouter(tags=["participant"])
+COOKIE_MAX_AGE_S = 14 * 24 * 3600
+"""A closed browser still resumes within two weeks; a study session is far shorter."""
+
+AnswerValue = StrictInt | StrictFloat | StrictStr | None
+HtmlFlag = Annotated[bool, Query(description="Also return the step's HTML fragment (the shell page uses it).")]
+OffsetGuard = Annotated[
+    int | None, Query(description="The step offset the page shows; a mismatch (a stale tab) is refused with 409.")
+]
+
+
+# -- state -----------------------------------------------------------------------------------------
+def _envelope(
+    token: str,
+    title: str,
+    phase: str,
+    index: int,
+    offset: int,
+    progress: dict[str, Any],
+    page: dict[str, Any],
+    completion: dict[str, Any] | None,
+    html: bool,
+) -> dict[str, Any]:
+    state: dict[str, Any] = {
+        "token": token,
+        "study": {"title": title},
+        "phase": phase,
+        "index": index,
+        "offset": offset,
+        "progress": progress,
+        "scene": phase in SCENE_PHASES,
+        "page": page,
+        "completion": completion,
+    }
+    if html:
+        state["html"] = step_view(state)
+    return state
+
+
+def _page(live: LiveSession) -> dict[str, Any]:
+    step = live.session.step
+    questions = live.session.questions() if step.phase in ("questionnaire", "final_questionnaire") else ()
+    return page_content(step, questions)
+
+
+def _state(live: LiveSession, *, html: bool = False) -> dict[str, Any]:
+    session = live.session
+    step, at, n = session.step, session.offset + 1, len(session.plan)
+    completion = None
+    if session.finished:
+        c = session.completion
+        completion = {"code": c.code} if c.code is not None else {"redirect_url": c.redirect_url}
+    progress = {"step": at, "steps": n, "label": step.progress, "text": f"Step {at} of {n} · {step.progress}"}
+    title = session.definition.title
+    return _envelope(live.token, title, step.phase, step.index, at - 1, progress, _page(live), completion, html)
+
+
+def _ended_state(token: str, title: str, declined: bool, *, html: bool = False) -> dict[str, Any]:
+    """The state of a participant who declined consent or whose session was closed (abandoned)."""
+    page = ended_content(declined)
+    progress = {"step": 0, "steps": 0, "label": page["heading"], "text": page["heading"]}
+    return _envelope(token, title, "ended", 0, -1, progress, page, None, html)
+
+
+def current_state(platform: Platform, token: str, *, html: bool = False) -> dict[str, Any]:
+    """The participant's state as ``GET /api/session`` returns it.
+
+    Raises:
+        PlatformError: 401 for an unknown or withdrawn token.
+    """
+    try:
+        with platform.live(token) as live:
+            return _state(live, html=html)
+    except PlatformError as exc:
+        if exc.status != 410:
+            raise
+    # Abandoned (declined at consent, or idle until the seat went to someone else): never restarted.
+    with platform.sessions() as s:
+        row = crud.get_participant_by_token(session=s, token=token)
+        if row is None or row.status != "abandoned":  # withdrawn meanwhile
+            raise PlatformError("invalid or expired participant token", 401)
+        return _ended_state(token, row.study.title, declined=row.phase == "consent", html=html)
+
+
+def _check_offset(live: LiveSession, offset: int | None) -> None:
+    if offset is not None and offset != live.session.offset:
+        raise SessionError(
+            f"this page shows step {offset + 1}, but the session is at step {live.session.offset + 1}; "
+            "it was probably continued in another tab"
+        )
+
+
+# -- the join link and the pages -------------------------------------------------------------------
+def _html(text: str, status: int = 200) -> HTMLResponse:
+    return HTMLResponse(text, status_code=status, headers={"Cache-Control": "no-store"})
+
+
+def _cookie_owner(platform: Platform, token: str | None, slug: str) -> tuple[str, str | None, str] | None:
+    """(token, Prolific PID, status) of the cookie's participant if they belong to study ``slug``."""
+    if not token:
+        return None
+    with platform.sessions() as s:
+        row = crud.get_participant_by_token(session=s, token=token)
+        if row is None or row.status == "withdrawn" or row.study.slug != slug:
+            return None  # a stale cookie or another study's: a new arrival
+        return token, row.prolific_pid, row.status
+
+
+def _to_session(request: Request, token: str | None = None) -> RedirectResponse:
+    response = RedirectResponse("/session", status_code=303)
+    if token is not None:
+        secure = request.url.scheme == "https"
+        response.set_cookie(
+            TOKEN_COOKIE, token, max_age=COOKIE_MAX_AGE_S, path="/", httponly=True, samesite="lax", secure=secure
+        )
+    return response
+
+
+@router.get(
+    "/join/{slug}",
+    response_class=HTMLResponse,
+    responses={
+        303: {"description": "Joined or resumed: on to /session"},
+        404: {"description": "No such study"},
+        409: {"description": "This Prolific id joined from another browser"},
+    },
+)
+def join(
+    slug: str,
+    request: Request,
+    platform: PlatformDep,
+    prolific_pid: Annotated[str | None, Query(alias="PROLIFIC_PID")] = None,
+    study_id: Annotated[str | None, Query(alias="STUDY_ID")] = None,
+    session_id: Annotated[str | None, Query(alias="SESSION_ID")] = None,
+) -> Response:
+    """Join a study from its link (Prolific ids recorded), or resume the participant this browser holds."""
+    try:
+        platform.study(slug)
+    except PlatformError:
+        return _html(message_page("Study not found", "There is no study at this link.", "Please check the link."), 404)
+    try:
+        ids = [(v or "").strip() or None for v in (prolific_pid, study_id, session_id)]
+        prolific = crud.ProlificIds(*ids) if any(ids) else None
+    except ValueError as exc:
+        return _html(message_page("This link is not valid", f"{exc}.", "Please check the link."), 400)
+    pid = prolific.pid if prolific else None
+    owner = _cookie_owner(platform, request.cookies.get(TOKEN_COOKIE), slug)
+    # The same browser resumes; a different Prolific id on this browser is another person.
+    if owner is not None and owner[2] != "abandoned" and pid in (None, owner[1]):
+        return _to_session(request)
+    try:
+        row = platform.join(slug, prolific)
+    except PlatformError as exc:
+        if exc.status != 409:
+            raise
+        if owner is not None and owner[1] == pid:
+            return _to_session(request)
+        return _html(
+            message_page(
+                "You have already started this study",
+                "This Prolific ID has already joined this study in another browser.",
+                "Please continue in the browser where you started, or contact the researchers through Prolific.",
+            ),
+            409,
+        )
+    except crud.SeatAssignmentError:
+        return _html(message_page("Please try again", "The study is very busy right now.", "Reload in a minute."), 503)
+    return _to_session(request, row.token)
+
+
+@router.get("/session", response_class=HTMLResponse)
+def session_shell(request: Request, platform: PlatformDep) -> HTMLResponse:
+    """The participant's page: the current step, kept current by its script."""
+    try:
+        state = current_state(platform, request.cookies.get(TOKEN_COOKIE) or "")
+    except PlatformError:
+        return _html(
+            message_page(
+                "Please use your study link",
+                "This browser has no active study session.",
+                "Open the link you were given to join the study. If you started already, use the same browser.",
+            ),
+            401,
+        )
+    return _html(session_page(state))
+
+
+# -- the JSON API ----------------------------------------------------------------------------------
+@router.get("/api/session")
+def get_session(platform: PlatformDep, token: TokenDep, html: HtmlFlag = False) -> dict[str, Any]:
+    """The participant's current step, progress and page content (and their token, to them only)."""
+    state = current_state(platform, token, html=html)
+    platform.touch(token)  # the page polls this: a participant on a questionnaire is not idle
+    return state
+
+
+def _accept(platform: Platform, token: str, offset: int | None, html: bool, phase: str) -> dict[str, Any]:
+    with platform.live(token) as live:
+        _check_offset(live, offset)
+        if live.session.step.phase != phase:
+            raise SessionError(f"this needs the {phase} step, but the participant is at {live.session.step.phase}")
+        live.session.accept()
+        return _state(live, html=html)
+
+
+@router.post("/api/session/consent")
+def give_consent(platform: PlatformDep, token: TokenDep, offset: OffsetGuard = None, html: HtmlFlag = False) -> Any:
+    """Agree to the consent text; 409 unless the participant is at the consent step."""
+    return _accept(platform, token, offset, html, "consent")
+
+
+@router.post("/api/session/decline")
+def decline_consent(platform: PlatformDep, token: TokenDep, offset: OffsetGuard = None, html: HtmlFlag = False) -> Any:
+    """Decline consent: the session ends and its counterbalancing seat is offered to the next arrival."""
+    with platform.live(token) as live:
+        _check_offset(live, offset)
+        if live.session.step.phase != "consent":
+            raise SessionError("consent can only be declined on the consent page")
+        with platform.sessions() as s:
+            row = platform.participant_row(s, token)
+            crud.abandon_participant(session=s, participant=row)
+            pid, title = row.id, row.study.title
+        platform.forget(pid)
+    return _ended_state(token, title, declined=True, html=html)
+
+
+@router.post("/api/session/continue")
+def continue_step(platform: PlatformDep, token: TokenDep, offset: OffsetGuard = None, html: HtmlFlag = False) -> Any:
+    """Instructions read: go on to the phase they introduce; 409 unless at an instructions step."""
+    return _accept(platform, token, offset, html, "instructions")
+
+
+@router.post("/api/session/answers", responses={422: {"description": "An answer that does not fit; names the item."}})
+def submit_answers(
+    platform: PlatformDep,
+    token: TokenDep,
+    answers: Annotated[dict[str, AnswerValue], Body(description="Item id -> answer.")],
+    offset: OffsetGuard = None,
+    html: HtmlFlag = False,
+) -> Any:
+    """Answer the current questionnaire: 200 with the next step, 422 naming the first bad item."""
+    with platform.live(token) as live:
+        _check_offset(live, offset)
+        questions = live.session.questions()  # 409 when the participant is not at a questionnaire
+        try:
+            for q in questions:
+                _finite(q, answers.get(q.id))
+            live.session.submit_answers(answers)
+        except AnswerError as exc:
+            named = str(exc).partition(":")[0]
+            item = named if named in {q.id for q in questions} else None
+            return JSONResponse({"detail": str(exc), "item": item}, status_code=422)
+        return _state(live, html=html)
+
+
+def _finite(q: LikertItem | TlxSubscale | TextItem, value: AnswerValue) -> None:
+    """Refuse NaN and infinities up front (as numbers or as text), which the range checks cannot order."""
+    if isinstance(q, TextItem) or value is None or isinstance(value, int):
+        return
+    try:
+        ok = math.isfinite(float(value))
+    except ValueError:
+        return  # not a number at all: the item's own check says so
+    if not ok:
+        raise AnswerError(f"{q.id}: expected a finite number, got {value!r}")
+
+
+# -- static files ----------------------------------------------------------------------------------
+@router.get("/static/{name}", include_in_schema=False)
+def static_file(name: str) -> FileResponse:
+    """The participant pages' CSS and JavaScript (flat folder, no build step, no CDN)."""
+    path = STATIC / name
+    if name.startswith(".") or not path.is_file() or path.parent != STATIC:
+        raise HTTPException(404, f"no static file {name!r}")
+    return FileResponse(path, headers={"Cache-Control": "no-cache"})

@@ -1,0 +1,171 @@
+"""``ioda bench-platform``: concurrent participants in teleop through the real server and database.
+
+The platform runs as its own process (``ioda serve``, SQLite by default). Each headless participant
+joins over HTTP, opens the scene websocket through the app's proxy (speaking viser's protocol) and
+sends its x command over the control socket at 20 Hz, as the keyboard path does. The control loop's
+rate is read back from the database: the wall-clock gaps between consecutive logged steps of each
+teleop trial, which are only right if the loop, the writer and the database all kept up.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+from sqlalchemy import create_engine, text
+from websockets.sync.client import connect
+
+from server.scene.raw_client import RawViserClient
+
+LOAD_STUDY = Path(__file__).resolve().parents[1] / "frontend_assets" / "studies" / "load-test.yaml"
+
+
+@dataclass
+class HeadlessParticipant:
+    base: str
+    token: str
+    scene: RawViserClient | None = None
+
+    @classmethod
+    def join(cls, base: str, slug: str) -> HeadlessParticipant:
+        with httpx.Client(base_url=base, follow_redirects=False, timeout=30) as http:
+            response = http.get(f"/join/{slug}")
+            token = response.cookies.get("ioda_token") or http.cookies.get("ioda_token")
+            if not token:
+                raise RuntimeError(f"join gave no token (HTTP {response.status_code})")
+            headers = {"X-Participant-Token": token}
+            for _ in range(2):  # consent, then the familiarisation instructions
+                state = http.get("/api/session", headers=headers).json()
+                route = "consent" if state["phase"] == "consent" else "continue"
+                http.post(f"/api/session/{route}", headers=headers).raise_for_status()
+        return cls(base, token)
+
+    def run(self, stop: threading.Event, rate_hz: float = 20.0) -> None:
+        ws_base = self.base.replace("http://", "ws://")
+        cookie = f"ioda_token={self.token}"
+        self.scene = RawViserClient(f"{ws_base}/scene/ws", self.token, cookie)
+        control = connect(f"{ws_base}/scene/control", additional_headers={"Cookie": cookie})
+        rng = np.random.default_rng(abs(hash(self.token)) % 2**32)
+        try:
+            while not stop.is_set():
+                # A steering participant: changes their command a few times a second, like a person.
+                control.send(json.dumps({"value": float(np.clip(rng.normal(0, 0.7), -1, 1))}))
+                stop.wait(1.0 / rate_hz)
+        finally:
+            control.close()
+            self.scene.close()
+
+
+def step_intervals(database_url: str, since: float) -> np.ndarray:
+    """Seconds between consecutive logged steps of every teleop trial started after ``since``."""
+    engine = create_engine(database_url)
+    with engine.connect() as conn:
+        rows = conn.execute(
+            text(
+                "SELECT s.trial_id, s.at FROM step s JOIN trial t ON t.id = s.trial_id "
+                "WHERE t.kind = 'teleop' ORDER BY s.trial_id, s.t"
+            )
+        ).all()
+    engine.dispose()
+    gaps: list[float] = []
+    last: dict[int, float] = {}
+    for trial_id, at in rows:
+        stamp = at.timestamp() if hasattr(at, "timestamp") else float(at)
+        if stamp < since:
+            continue
+        if trial_id in last:
+            gaps.append(stamp - last[trial_id])
+        last[trial_id] = stamp
+    return np.array(gaps)
+
+
+def run_level(base: str, database_url: str, participants: int, seconds: float) -> dict[str, float]:
+    people = [HeadlessParticipant.join(base, "load-test") for _ in range(participants)]
+    stop = threading.Event()
+    threads = [threading.Thread(target=p.run, args=(stop,), daemon=True) for p in people]
+    for t in threads:
+        t.start()
+    time.sleep(4.0)  # the familiarisation rollout plays first, at 4x speed
+    since = time.time()
+    time.sleep(seconds)
+    stop.set()
+    for t in threads:
+        t.join(10)
+    gaps = step_intervals(database_url, since) * 1000
+    return {
+        "participants": participants,
+        "steps": len(gaps),
+        "interval_ms_p50": float(np.median(gaps)) if len(gaps) else float("nan"),
+        "interval_ms_p99": float(np.percentile(gaps, 99)) if len(gaps) else float("nan"),
+        "steps_per_s": len(gaps) / seconds,
+    }
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def bench_platform(levels: list[int], seconds: float, database_url: str | None = None) -> list[dict[str, float]]:
+    """One fresh server process (and, by default, SQLite file) per level of concurrency."""
+    results = []
+    for n in levels:
+        with tempfile.TemporaryDirectory() as tmp:
+            url = database_url or f"sqlite:///{tmp}/bench.sqlite3"
+            http_port, viser_port = _free_port(), _free_port()
+            env = {
+                **os.environ,
+                "DATABASE_URL": url,
+                "IODA_HTTP_PORT": str(http_port),
+                "IODA_VISER_PORT": str(viser_port),
+            }
+            server = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "server.cli",
+                    "serve",
+                    "--dev",
+                    "--study",
+                    str(LOAD_STUDY),
+                    "--log-level",
+                    "warning",
+                ],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                cwd=Path(__file__).resolve().parents[1],
+            )
+            base = f"http://127.0.0.1:{http_port}"
+            try:
+                _wait_healthy(base, server)
+                results.append(run_level(base, url, n, seconds))
+            finally:
+                server.terminate()
+                server.wait(30)
+    return results
+
+
+def _wait_healthy(base: str, server: subprocess.Popen[bytes]) -> None:
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        if server.poll() is not None:
+            raise RuntimeError(f"the server exited with code {server.returncode}")
+        try:
+            if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    raise RuntimeError("the server did not become healthy within 90 s")

@@ -1,0 +1,242 @@
+"""The running platform: the studies it serves, joining, and the live participant sessions.
+
+One :class:`Platform` per process. The FastAPI routes, the viser scene adapter and the headless
+runner all go through it, so a participant's session has one owner, guarded by its own lock.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+from sqlalchemy import Engine, select, update
+from sqlalchemy.orm import Session
+
+from server.db import crud
+from server.db.engine import begin_write, session_factory
+from server.db.models import Participant as ParticipantRow
+from server.db.models import Study, utcnow
+from server.db.writer import RecordWriter
+from server.store import DbSessionStore, watched_episodes
+from study.definition import StudyDefinition, load_study
+from study.design import condition_order, square_size
+from study.plan import PlanPosition
+from study.session import Participant, ParticipantSession
+from study.task import StudyTask
+
+
+class PlatformError(Exception):
+    """A request the platform refuses; ``status`` is the HTTP status to answer with."""
+
+    def __init__(self, message: str, status: int = 400) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True)
+class StudyRuntime:
+    id: int
+    definition: StudyDefinition
+    task: StudyTask
+
+    @property
+    def rows(self) -> int:
+        return square_size(len(self.definition.conditions))
+
+
+@dataclass
+class LiveSession:
+    """A participant's session while it is in memory; every use holds ``lock``."""
+
+    session: ParticipantSession
+    token: str
+    lock: threading.RLock = field(default_factory=threading.RLock)
+    client_id: str | None = None
+    """The scene connection that currently owns the participant (the newest tab)."""
+    command: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """The participant's latest command per axis, from the slider, the hold buttons or the keyboard."""
+    touched_at: float = 0.0
+    """``time.monotonic()`` when ``last_seen_at`` was last written for this participant."""
+    command_at: float = 0.0
+    """``time.perf_counter()`` of the latest command (the latency measurement reads it)."""
+
+    def set_command(self, value: float, axis: int) -> None:
+        self.command[axis] = float(np.clip(value, -1.0, 1.0))
+        self.command_at = time.perf_counter()
+
+
+class Platform:
+    def __init__(self, engine: Engine, writer: RecordWriter) -> None:
+        self.engine = engine
+        self.sessions = session_factory(engine)
+        self.writer = writer
+        self.store = DbSessionStore(self.sessions, writer)
+        self._studies: dict[str, StudyRuntime] = {}
+        self._live: dict[int, LiveSession] = {}
+        self._tokens: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    # -- studies -------------------------------------------------------------------------------
+    def install_study(self, source: str) -> StudyRuntime:
+        """Validate a study's YAML and register it; re-installing the same definition is a no-op.
+
+        Raises:
+            StudyDefinitionError: the YAML is malformed or invalid (the message names the field).
+            PlatformError: 409 when the slug exists with another definition.
+        """
+        definition = load_study(source)
+        with self.sessions() as s:
+            row = crud.get_study_by_slug(session=s, slug=definition.slug)
+            if row is None:
+                row = crud.create_study(
+                    session=s,
+                    slug=definition.slug,
+                    title=definition.title,
+                    definition_yaml=definition.to_yaml(),
+                    sha256=definition.sha256,
+                )
+            elif row.definition_sha256 != definition.sha256:
+                raise PlatformError(
+                    f"study {definition.slug!r} already exists with another definition; use a new slug", 409
+                )
+            study_id = row.id
+        return self._register(study_id, definition)
+
+    def _register(self, study_id: int, definition: StudyDefinition) -> StudyRuntime:
+        with self._lock:
+            runtime = self._studies.get(definition.slug)
+            if runtime is None:
+                task = StudyTask.load(definition.policy_variant, definition.user_axes)
+                runtime = self._studies[definition.slug] = StudyRuntime(study_id, definition, task)
+            return runtime
+
+    def study(self, slug: str) -> StudyRuntime:
+        runtime = self._studies.get(slug)
+        if runtime is not None:
+            return runtime
+        with self.sessions() as s:
+            row = crud.get_study_by_slug(session=s, slug=slug)
+            if row is None or row.archived:
+                raise PlatformError(f"no study {slug!r}", 404)
+            return self._register(row.id, load_study(row.definition_yaml))
+
+    def study_rows(self) -> list[Study]:
+        with self.sessions() as s:
+            return list(s.scalars(select(Study).order_by(Study.id)))
+
+    # -- participants --------------------------------------------------------------------------
+    def join(self, slug: str, prolific: crud.ProlificIds | None = None) -> ParticipantRow:
+        """A new participant with a counterbalancing seat, assigned in the database in arrival order."""
+        runtime = self.study(slug)
+        with self.sessions() as s:
+            study_row = s.get(Study, runtime.id)
+            assert study_row is not None
+            try:
+                return crud.create_participant(
+                    session=s,
+                    study=study_row,
+                    n_rows=runtime.rows,
+                    prolific=prolific,
+                    order_for_seat=lambda seat: condition_order(runtime.definition, seat),
+                )
+            except crud.ParticipantExistsError as exc:
+                raise PlatformError(str(exc), 409) from exc
+
+    def participant_row(self, s: Session, token: str) -> ParticipantRow:
+        row = crud.get_participant_by_token(session=s, token=token) if token else None
+        if row is None or row.status == "withdrawn":
+            raise PlatformError("invalid or expired participant token", 401)
+        if row.status == "abandoned":
+            raise PlatformError("this study session expired after a long pause; its place went to someone else", 410)
+        return row
+
+    def sweep_abandoned(self, idle: dt.timedelta) -> list[int]:
+        """Abandon active participants idle for ``idle`` with no scene open; their seats reopen."""
+        cutoff = utcnow() - idle
+        with self._lock:
+            connected = {pid for pid, e in self._live.items() if e.client_id is not None}
+        with self.sessions() as s:
+            rows = s.scalars(
+                select(ParticipantRow).where(ParticipantRow.status == "active", ParticipantRow.last_seen_at < cutoff)
+            ).all()
+            gone = [row for row in rows if row.id not in connected]
+            for row in gone:
+                crud.abandon_participant(session=s, participant=row)
+        for row in gone:
+            self.forget(row.id)
+        return [row.id for row in gone]
+
+    @contextmanager
+    def live(self, token: str) -> Iterator[LiveSession]:
+        """The participant's live session, loaded (and resumed) on first use, held under its lock."""
+        entry = self._entry(token)
+        with entry.lock:
+            yield entry
+
+    def _entry(self, token: str) -> LiveSession:
+        with self._lock:  # the hot path (a command per key press) never touches the database
+            known = self._tokens.get(token)
+            if known is not None and known in self._live:
+                return self._live[known]
+        with self.sessions() as s:
+            row = self.participant_row(s, token)
+            pid, slug = row.id, row.study.slug
+            entry = self._live.get(pid)
+            if entry is not None:
+                return entry
+            runtime = self.study(slug)
+            participant = Participant(
+                id=pid,
+                condition_order=list(row.condition_order or condition_order(runtime.definition, row.seat_index)),
+                position=PlanPosition(row.phase, row.step_index),  # type: ignore[arg-type]
+                watched=watched_episodes(s, pid),
+            )
+        session = ParticipantSession(runtime.definition, runtime.task, participant, self.store)
+        with self._lock:
+            self._tokens[token] = pid
+            return self._live.setdefault(pid, LiveSession(session, token))
+
+    def set_command(self, token: str, value: float, *, axis: str | None = None, source: str = "") -> None:
+        """The participant's control input; the running trial reads it at its next tick."""
+        del source  # every source feeds the same command; kept for call sites to say where it came from
+        entry = self._entry(token)
+        axes = entry.session.task.partition.user_axes
+        name = axis or axes[0]
+        if name not in axes:
+            raise PlatformError(f"the participant does not control axis {name!r}", 422)
+        entry.set_command(value, ("x", "y").index(name))
+
+    def touch(self, token: str, every_s: float = 60.0) -> None:
+        """Record that the participant is still there (a page poll), at most once a minute."""
+        try:
+            entry = self._entry(token)
+        except PlatformError:
+            return  # an ended session has nothing left to keep alive
+        now = time.monotonic()
+        if now - entry.touched_at < every_s:
+            return
+        entry.touched_at = now
+        with self.sessions() as s:
+            begin_write(s)
+            s.execute(
+                update(ParticipantRow)
+                .where(ParticipantRow.id == entry.session.participant.id)
+                .values(last_seen_at=utcnow())
+            )
+            s.commit()
+
+    def live_sessions(self) -> list[LiveSession]:
+        with self._lock:
+            return list(self._live.values())
+
+    def forget(self, participant_id: int) -> None:
+        """Drop a participant's live session (withdrawn); a later use reloads it from the database."""
+        with self._lock:
+            entry = self._live.pop(participant_id, None)
+            if entry is not None:
+                self._tokens.pop(entry.token, None)

@@ -1,0 +1,165 @@
+"""Small functions that build and update one participant's scene (``client.scene`` only).
+
+Top-down view of the plane: the gray workspace, the goal (vermillion), subgoals (blue, turning
+bluish green when reached), the robot (black) with its trail, and an arrow for the participant's
+axis. Okabe-Ito colours, which stay distinguishable with every common colour-vision deficiency.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import viser
+
+from policies.envs import SPEC
+
+WORKSPACE = (185, 185, 185)
+ARENA = (250, 250, 250)
+GOAL = (213, 94, 0)
+SUBGOAL = (0, 114, 178)
+REACHED = (0, 158, 115)
+ROBOT = (20, 20, 20)
+TRAIL = (86, 180, 233)
+ARROW = (230, 159, 0)
+PREDICTION = (204, 121, 167)
+CAMERA_HEIGHT = 5.2
+TRAIL_CHUNK = 20
+CAMERA_FOV = 0.9  # radians; the arena [-2, 2]^2 fills the view at 1280x720
+
+
+def top_down(client: viser.ClientHandle) -> None:
+    """The fixed camera: straight down on the plane, y up on screen."""
+    with client.atomic():
+        client.camera.up_direction = (0.0, 1.0, 0.0)
+        client.camera.fov = CAMERA_FOV
+        client.camera.position = (0.0, 0.0, CAMERA_HEIGHT)
+        client.camera.look_at = (0.0, 0.0, 0.0)
+
+
+def camera_moved(client: viser.ClientHandle) -> bool:
+    pos, look = np.asarray(client.camera.position), np.asarray(client.camera.look_at)
+    return bool(np.abs(pos - (0, 0, CAMERA_HEIGHT)).max() > 1e-3 or np.abs(look).max() > 1e-3)
+
+
+def _disc(scene: viser.SceneApi, name: str, xy: Sequence[float], radius: float, color: tuple[int, int, int]):  # type: ignore[no-untyped-def]
+    return scene.add_cylinder(
+        name,
+        radius=radius,
+        height=0.01,
+        color=color,
+        position=(float(xy[0]), float(xy[1]), 0.01),
+        cast_shadow=False,
+        receive_shadow=False,
+    )
+
+
+class TaskScene:
+    """Handles of one layout's nodes, updated by assignment."""
+
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        start: Sequence[float],
+        goal: Sequence[float],
+        subgoals: Sequence[Sequence[float]] = (),
+        *,
+        trail: bool = True,
+    ) -> None:
+        scene = client.scene
+        self.client = client
+        lo, hi = SPEC.low, SPEC.high
+        with client.atomic():
+            scene.reset()
+            scene.set_up_direction("+z")
+            scene.add_box(
+                "/task/arena",
+                dimensions=(2 * SPEC.arena, 2 * SPEC.arena, 0.001),
+                color=ARENA,
+                position=(0.0, 0.0, -0.01),
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            scene.add_box(
+                "/task/workspace",
+                dimensions=(hi[0] - lo[0], hi[1] - lo[1], 0.002),
+                color=WORKSPACE,
+                position=((hi[0] + lo[0]) / 2, (hi[1] + lo[1]) / 2, 0.0),
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            self.goal = _disc(scene, "/task/goal", goal, SPEC.goal_tolerance, GOAL)
+            scene.add_label("/task/goal/label", "goal", position=(0.0, 0.0, 0.05))
+            self.subgoals = [
+                _disc(scene, f"/task/subgoal_{i}", sg, SPEC.subgoal_tolerance, SUBGOAL) for i, sg in enumerate(subgoals)
+            ]
+            for i in range(len(self.subgoals)):
+                scene.add_label(f"/task/subgoal_{i}/label", f"target {i + 1}", position=(0.0, 0.0, 0.05))
+            self.robot = scene.add_icosphere("/task/robot", radius=0.06, color=ROBOT, position=(*start, 0.06))
+            self.arrow = scene.add_arrows(
+                "/task/robot/command",
+                points=np.zeros((1, 2, 3)),
+                colors=ARROW,
+                shaft_radius=0.015,
+                head_radius=0.04,
+                visible=False,
+            )
+            self.trail_on = trail
+            self.path: list[tuple[float, float]] = [(float(start[0]), float(start[1]))]
+            self.trail = None
+            self.trail_chunk = -1
+        top_down(client)
+
+    def move(self, xy: Sequence[float], *, command: float | None = None, reached: Sequence[bool] = ()) -> None:
+        """One frame: robot, trail, the participant's command arrow, subgoal colours; one message batch."""
+        x, y = float(xy[0]), float(xy[1])
+        self.path.append((x, y))
+        with self.client.atomic():
+            self.robot.position = (x, y, 0.06)
+            if command is not None:
+                self.arrow.points = np.array([[[0.0, 0.0, 0.0], [0.45 * command, 0.0, 0.0]]])
+                self.arrow.visible = abs(command) > 1e-3
+            for handle, done in zip(self.subgoals, reached, strict=False):
+                handle.color = REACHED if done else SUBGOAL
+            if self.trail_on and len(self.path) >= 2:
+                self._draw_trail()
+
+    def _draw_trail(self) -> None:
+        # The trail grows in chunks of TRAIL_CHUNK segments, one node each: a frame resends only the
+        # newest chunk, so a 30 s trial costs the same per frame at its end as at its start.
+        n_seg = len(self.path) - 1
+        chunk = (n_seg - 1) // TRAIL_CHUNK
+        first = chunk * TRAIL_CHUNK
+        pts = np.array(self.path[first:])
+        segments = np.stack([pts[:-1], pts[1:]], axis=1)
+        segments = np.concatenate([segments, np.full((len(segments), 2, 1), 0.03)], axis=2)
+        if self.trail is None or self.trail_chunk != chunk:
+            self.trail = self.client.scene.add_line_segments(
+                f"/task/trail/{chunk}", segments, colors=TRAIL, thickness=3.0, thickness_units="screen"
+            )
+            self.trail_chunk = chunk
+        else:
+            self.trail.points = segments
+
+    def mark(self, name: str, xy: Sequence[float], color: tuple[int, int, int], label: str) -> None:
+        with self.client.atomic():
+            _disc(self.client.scene, f"/task/{name}", xy, 0.05, color)
+            self.client.scene.add_label(f"/task/{name}/label", label, position=(0.0, 0.0, 0.05))
+
+    def path_line(self, name: str, path: np.ndarray, color: tuple[int, int, int]) -> None:
+        pts = np.asarray(path, float)
+        seg = np.stack([pts[:-1], pts[1:]], axis=1)
+        seg = np.concatenate([seg, np.full((len(seg), 2, 1), 0.035)], axis=2)
+        self.client.scene.add_line_segments(f"/task/{name}", seg, colors=color, thickness=4.0, thickness_units="screen")
+
+
+def plane_point(origin: Sequence[float], direction: Sequence[float]) -> tuple[float, float] | None:
+    """Where a click ray meets the task plane z = 0 (None if it runs parallel or away)."""
+    o, d = np.asarray(origin, float), np.asarray(direction, float)
+    if abs(d[2]) < 1e-9:
+        return None
+    t = -o[2] / d[2]
+    if t <= 0:
+        return None
+    p = o + t * d
+    return float(p[0]), float(p[1])

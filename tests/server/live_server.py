@@ -1,0 +1,64 @@
+"""The whole platform in a background thread of the test process: uvicorn, the app, the scene."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import httpx
+import uvicorn
+
+from server.app import create_app
+from server.platform import Platform
+from server.settings import Settings
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class LiveServer:
+    url: str
+    settings: Settings
+    app: object
+
+    @property
+    def platform(self) -> Platform:
+        return self.app.state.platform  # type: ignore[attr-defined, no-any-return]
+
+    @property
+    def ws_url(self) -> str:
+        return self.url.replace("http://", "ws://")
+
+
+@contextmanager
+def live_server(database_url: str, studies: Sequence[str], admin_token: str) -> Iterator[LiveServer]:
+    http_port, viser_port = free_port(), free_port()
+    settings = Settings(database_url=database_url, admin_token=admin_token, http_port=http_port, viser_port=viser_port)
+    app = create_app(settings, list(studies))
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=http_port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{http_port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                break
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    else:
+        raise RuntimeError("the platform did not become healthy within 60 s")
+    try:
+        yield LiveServer(url, settings, app)
+    finally:
+        server.should_exit = True
+        thread.join(30)
