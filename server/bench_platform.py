@@ -9,6 +9,7 @@ teleop trial, which are only right if the loop, the writer and the database all 
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import os
 import subprocess
@@ -42,12 +43,20 @@ class HeadlessParticipant:
             token = response.cookies.get("ioda_token") or http.cookies.get("ioda_token")
             if not token:
                 raise RuntimeError(f"join gave no token (HTTP {response.status_code})")
-            headers = {"X-Participant-Token": token}
-            for _ in range(2):  # consent, then the familiarisation instructions
-                state = http.get("/api/session", headers=headers).json()
-                route = "consent" if state["phase"] == "consent" else "continue"
+        participant = cls(base, token)
+        participant.pass_pages()
+        return participant
+
+    def pass_pages(self) -> str:
+        """Click through consent and instruction pages, as a participant does; the phase reached."""
+        headers = {"X-Participant-Token": self.token}
+        with httpx.Client(base_url=self.base, timeout=30) as http:
+            while True:
+                phase = http.get("/api/session", headers=headers).json()["phase"]
+                if phase not in ("consent", "instructions"):
+                    return str(phase)
+                route = "consent" if phase == "consent" else "continue"
                 http.post(f"/api/session/{route}", headers=headers).raise_for_status()
-        return cls(base, token)
 
     def run(self, stop: threading.Event, rate_hz: float = 20.0) -> None:
         ws_base = self.base.replace("http://", "ws://")
@@ -55,8 +64,12 @@ class HeadlessParticipant:
         self.scene = RawViserClient(f"{ws_base}/scene/ws", self.token, cookie)
         control = connect(f"{ws_base}/scene/control", additional_headers={"Cookie": cookie})
         rng = np.random.default_rng(abs(hash(self.token)) % 2**32)
+        last_page_check = 0.0
         try:
             while not stop.is_set():
+                if time.monotonic() - last_page_check > 1.0:  # the page polls too: pass instruction pages
+                    last_page_check = time.monotonic()
+                    self.pass_pages()
                 # A steering participant: changes their command a few times a second, like a person.
                 control.send(json.dumps({"value": float(np.clip(rng.normal(0, 0.7), -1, 1))}))
                 stop.wait(1.0 / rate_hz)
@@ -79,7 +92,8 @@ def step_intervals(database_url: str, since: float) -> np.ndarray:
     gaps: list[float] = []
     last: dict[int, float] = {}
     for trial_id, at in rows:
-        stamp = at.timestamp() if hasattr(at, "timestamp") else float(at)
+        when = at if isinstance(at, dt.datetime) else dt.datetime.fromisoformat(str(at))  # SQLite returns text
+        stamp = (when if when.tzinfo else when.replace(tzinfo=dt.UTC)).timestamp()
         if stamp < since:
             continue
         if trial_id in last:

@@ -18,6 +18,7 @@ import numpy as np
 import viser
 
 from server.platform import LiveSession, Platform
+from server.scene.clock import Clocks
 from server.scene.render import PREDICTION, REACHED, TaskScene, camera_moved, plane_point, top_down
 from study.definition import Layout
 from study.plan import Rollout
@@ -38,8 +39,9 @@ def describe_command(value: float) -> str:
 
 
 class ParticipantScene:
-    def __init__(self, client: viser.ClientHandle, platform: Platform, live: LiveSession) -> None:
+    def __init__(self, client: viser.ClientHandle, platform: Platform, live: LiveSession, clocks: Clocks) -> None:
         self.client = client
+        self.clocks = clocks
         self.platform = platform
         self.live = live
         self.stopped = threading.Event()
@@ -229,27 +231,36 @@ class ParticipantScene:
             f"**{progress}**{' (resumed)' if resumed else ''}\n\nSteer left and right with the slider, the hold "
             "buttons, or the **J** / **L** keys. The robot moves up and down by itself."
         )
-        period = 1.0 / definition.control_rate_hz
         sink = self.platform.store.steps
-        next_tick = time.perf_counter()
-        last = None
-        while not trial.done:
-            next_tick += period
-            delay = next_tick - time.perf_counter()
-            if delay > 0 and not self._sleep(delay):
-                return
-            if self.stopped.is_set():
-                return
+        finished = threading.Event()
+        last = [0.0]
+
+        def tick() -> bool:
+            if self.stopped.is_set() or trial.done:
+                finished.set()
+                return False
             now = time.perf_counter()
-            if last is not None:
-                self.intervals.append(now - last)
-            last = now
+            if last[0]:
+                self.intervals.append(now - last[0])
+            last[0] = now
             command = self.command()
             record, view = trial.tick(command)
             sink.submit(record)
             scene.move(view.position, command=float(command[self.platform_axis]), reached=view.subgoals_reached)
             if view.newly_reached:
                 self.client.add_notification("Target reached!", "Now head for the goal.", auto_close_seconds=2.0)
+            if trial.done:
+                finished.set()
+            return not trial.done
+
+        clock = self.clocks.at(definition.control_rate_hz)
+        clock.add(self.client.client_id, tick)
+        while not finished.wait(0.5):
+            if self.stopped.is_set():
+                clock.remove(self.client.client_id)
+                return
+        if not trial.done:
+            return  # stopped mid-trial: the logged steps stay, the next connection resumes from them
         self._controls(False)
         message = "**Goal reached — well done!**" if trial.outcome == "success" else "**Time is up** for this trial."
         self.status.content = f"**{progress}**\n\n{message}"

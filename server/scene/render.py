@@ -108,19 +108,26 @@ class TaskScene:
             self.path: list[tuple[float, float]] = [(float(start[0]), float(start[1]))]
             self.trail = None
             self.trail_chunk = -1
+            self._command: float | None = None
+            self._reached: tuple[bool, ...] = ()
         top_down(client)
 
     def move(self, xy: Sequence[float], *, command: float | None = None, reached: Sequence[bool] = ()) -> None:
         """One frame: robot, trail, the participant's command arrow, subgoal colours; one message batch."""
         x, y = float(xy[0]), float(xy[1])
         self.path.append((x, y))
+        # Only what changed is sent: at 20 Hz for dozens of participants, every message counts.
         with self.client.atomic():
             self.robot.position = (x, y, 0.06)
-            if command is not None:
+            if command is not None and command != self._command:
+                self._command = command
                 self.arrow.points = np.array([[[0.0, 0.0, 0.0], [0.45 * command, 0.0, 0.0]]])
                 self.arrow.visible = abs(command) > 1e-3
-            for handle, done in zip(self.subgoals, reached, strict=False):
-                handle.color = REACHED if done else SUBGOAL
+            reached = tuple(reached)
+            if reached != self._reached:
+                self._reached = reached
+                for handle, done in zip(self.subgoals, reached, strict=False):
+                    handle.color = REACHED if done else SUBGOAL
             if self.trail_on and len(self.path) >= 2:
                 self._draw_trail()
 

@@ -9,11 +9,13 @@ one is told so and its scene stops before the new one starts, so one trial never
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 
 import viser
 
 from server.platform import Platform, PlatformError
+from server.scene.clock import Clocks
 from server.scene.participant import ParticipantScene
 from server.settings import Settings
 
@@ -33,8 +35,12 @@ class SceneServer:
         self._lock = threading.Lock()
         self._by_participant: dict[int, ParticipantScene] = {}
         self._by_client: dict[int, ParticipantScene] = {}
+        self.clocks = Clocks()
 
     def start(self) -> None:
+        # The clock wakes 20 times a second; with the default 5 ms GIL switch interval a busy event
+        # loop can hold it back by whole switch intervals. 1 ms keeps its jitter low.
+        sys.setswitchinterval(0.001)
         # Loopback only: participants reach it through the app's /scene/ws proxy, which checks the token.
         self.server = viser.ViserServer(host="127.0.0.1", port=self.settings.viser_port, verbose=False)
         self.server.on_client_connect(self._connect)
@@ -45,6 +51,7 @@ class SceneServer:
             scenes = list(self._by_client.values())
         for scene in scenes:
             scene.stop(RESTARTING)
+        self.clocks.stop()
         if self.server is not None:
             self.server.stop()
 
@@ -73,7 +80,7 @@ class SceneServer:
         except PlatformError:
             client.gui.add_markdown(NO_ACCESS)
             return
-        scene = ParticipantScene(client, self.platform, live)
+        scene = ParticipantScene(client, self.platform, live, self.clocks)
         with self._lock:
             old = self._by_participant.get(pid)
             self._by_participant[pid] = scene

@@ -82,7 +82,8 @@ def test_teleop_resumes_after_a_dropped_connection(server: LiveServer) -> None:
     second.close()
     with platform.sessions() as s:
         kinds = [e.kind for e in s.scalars(select(Event).where(Event.participant_id == row.id).order_by(Event.id))]
-    assert kinds[:2] == ["connect", "disconnect"] and "connect" in kinds[2:]
+    # viser may see the second tab connect before it notices the first one is gone: order those freely.
+    assert kinds[0] == "connect" and kinds.count("connect") == 2 and "disconnect" in kinds
 
 
 def test_a_second_tab_takes_over_and_the_first_is_told(server: LiveServer) -> None:
@@ -97,3 +98,19 @@ def test_a_second_tab_takes_over_and_the_first_is_told(server: LiveServer) -> No
     assert second.wait_text("Practice rollout", 15)
     first.close()
     second.close()
+
+
+def test_out_of_range_control_values_get_a_clear_error(server: LiveServer) -> None:
+    from websockets.sync.client import connect
+
+    row = server.platform.join("steering-demo")
+    ws = connect(f"{server.ws_url}/scene/control", additional_headers={"Cookie": f"ioda_token={row.token}"})
+    for bad in ('{"value": 7}', '{"value": "NaN"}', '{"nope": 1}', "not json"):
+        ws.send(bad)
+        assert "a number from -1 to 1" in ws.recv(timeout=5)
+    ws.send('{"value": 0.5}')
+    ws.close()
+    with server.platform.live(row.token) as live:
+        assert live.command[0] == 0.0  # the close released the key: the robot is not left steering
+    with pytest.raises(InvalidStatus):
+        connect(f"{server.ws_url}/scene/control", additional_headers={"Cookie": "ioda_token=forged"})
