@@ -17,6 +17,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -163,7 +164,7 @@ def bench_platform(levels: list[int], seconds: float, database_url: str | None =
             )
             base = f"http://127.0.0.1:{http_port}"
             try:
-                _wait_healthy(base, server)
+                wait_healthy(base, alive=lambda proc=server: proc.poll() is None)
                 results.append(run_level(base, url, n, seconds))
             finally:
                 server.terminate()
@@ -171,15 +172,16 @@ def bench_platform(levels: list[int], seconds: float, database_url: str | None =
     return results
 
 
-def _wait_healthy(base: str, server: subprocess.Popen[bytes]) -> None:
-    deadline = time.monotonic() + 90
+def wait_healthy(base: str, timeout: float = 90.0, alive: Callable[[], bool] = lambda: True) -> None:
+    """Until ``GET /healthz`` answers 200; ``alive`` false means the server died while starting."""
+    deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if server.poll() is not None:
-            raise RuntimeError(f"the server exited with code {server.returncode}")
+        if not alive():
+            raise RuntimeError("the server exited while starting")
         try:
             if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
                 return
         except httpx.HTTPError:
             pass
-        time.sleep(0.2)
-    raise RuntimeError("the server did not become healthy within 90 s")
+        time.sleep(0.1)
+    raise RuntimeError(f"the server did not become healthy within {timeout:.0f} s")

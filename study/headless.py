@@ -43,6 +43,20 @@ def expected_position(
     return pos
 
 
+def skip_to(session: ParticipantSession, phase: str) -> None:
+    """Walk the session to the first step of ``phase`` the quickest way (tests, demos, admins)."""
+    while session.step.phase != phase and not session.finished:
+        current = session.step.phase
+        if current == "familiarisation":
+            session.finish_rollout()
+        elif current == "prediction":
+            session.submit_prediction([0.0, 0.0])
+        elif current in ("consent", "instructions"):
+            session.accept()
+        else:
+            raise ValueError(f"skip_to({phase!r}) cannot skip a {current} step")
+
+
 def scripted_command(trial: TeleopTrial, user: ScriptedUser) -> np.ndarray:
     """The scripted user's command for the trial's current state."""
     env = trial.env

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import socket
 import threading
-import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-import httpx
 import uvicorn
 
 from server.app import create_app
+from server.bench_platform import wait_healthy
 from server.platform import Platform
 from server.settings import Settings
 
@@ -47,16 +46,7 @@ def live_server(database_url: str, studies: Sequence[str], admin_token: str) -> 
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     url = f"http://127.0.0.1:{http_port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                break
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    else:
-        raise RuntimeError("the platform did not become healthy within 60 s")
+    wait_healthy(url, 60, alive=thread.is_alive)
     try:
         yield LiveServer(url, settings, app)
     finally:

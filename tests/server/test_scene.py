@@ -11,7 +11,7 @@ from websockets.exceptions import InvalidStatus
 from server.db.models import Event, Step, Trial
 from server.scene.raw_client import RawViserClient
 from server.scene.server import NO_ACCESS, TAKEN_OVER
-from study.session import ParticipantSession
+from study.headless import skip_to
 from tests.server.conftest import ADMIN_TOKEN, DEMO_STUDY
 from tests.server.live_server import LiveServer, live_server
 
@@ -20,17 +20,6 @@ from tests.server.live_server import LiveServer, live_server
 def server(db_url: str) -> Iterator[LiveServer]:
     with live_server(db_url, [DEMO_STUDY.read_text()], ADMIN_TOKEN) as s:
         yield s
-
-
-def _to_first_teleop(session: ParticipantSession) -> None:
-    while session.step.phase != "teleop":
-        phase = session.step.phase
-        if phase == "familiarisation":
-            session.finish_rollout()
-        elif phase == "prediction":
-            session.submit_prediction([0.0, 0.0])
-        else:
-            session.accept()
 
 
 def _client(server: LiveServer, token: str | None) -> RawViserClient:
@@ -60,7 +49,7 @@ def test_teleop_resumes_after_a_dropped_connection(server: LiveServer) -> None:
     platform = server.platform
     row = platform.join("steering-demo")
     with platform.live(row.token) as live:
-        _to_first_teleop(live.session)
+        skip_to(live.session, "teleop")
     first = _client(server, row.token)
     assert first.wait_text("trial 1 of", 15)
     platform.set_command(row.token, 1.0)

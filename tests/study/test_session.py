@@ -11,7 +11,7 @@ from policies.users import ScriptedUser
 from study.answers import AnswerError
 from study.definition import load_study
 from study.design import condition_order
-from study.headless import ScriptedParticipantConfig, run_participant, scripted_command
+from study.headless import ScriptedParticipantConfig, run_participant, scripted_command, skip_to
 from study.memory import MemoryStore
 from study.session import Participant, ParticipantSession, SessionError
 from study.task import StudyTask
@@ -52,14 +52,7 @@ def test_scripted_participant_walks_the_whole_study(demo) -> None:  # type: igno
 def test_teleop_resumes_from_its_last_logged_step(demo) -> None:  # type: ignore[no-untyped-def]
     store = MemoryStore()
     session = _session(demo, store)
-    while session.step.phase != "teleop":
-        phase = session.step.phase
-        if phase == "familiarisation":
-            session.finish_rollout()
-        elif phase == "prediction":
-            session.submit_prediction([0.0, 0.0])
-        else:
-            session.accept()
+    skip_to(session, "teleop")
     trial = session.start_teleop()
     user = ScriptedUser()
     for _ in range(25):
