@@ -69,9 +69,9 @@ class DbSessionStore:
                     assert found is not None
                 else:
                     return OpenTrial(row.id)
-            trial_id = found.id
+            trial_id, outcome = found.id, found.outcome
         if kind != "teleop":
-            return OpenTrial(trial_id)
+            return OpenTrial(trial_id, outcome=outcome)
         self.steps.flush()  # resume from what is durable, never from a step still in the buffer
         with self.sessions() as s:
             states = s.scalars(select(Step.next_state).where(Step.trial_id == trial_id).order_by(Step.t)).all()

@@ -41,7 +41,7 @@ class MemoryStore:
             if (row["participant_id"], row["plan_index"], row["kind"]) == (participant_id, plan_index, kind):
                 steps = sorted((r for r in self.steps.records if r.trial_id == tid), key=lambda r: r.t)
                 if not steps:
-                    return OpenTrial(tid)
+                    return OpenTrial(tid, outcome=row["outcome"])
                 pos = np.array([r.next_state[:2] for r in steps])
                 return OpenTrial(tid, pos, steps[-1].next_state)
         tid = len(self.trials) + 1

@@ -33,6 +33,8 @@ class OpenTrial:
     id: int
     positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     last_state: list[float] | None = None
+    outcome: str | None = None
+    """Set when the trial was already closed (a reload after the click, before the step moved on)."""
 
 
 class SessionStore(Protocol):
@@ -181,7 +183,9 @@ class ParticipantSession:
         command = np.array([float(trial.user_command.get(a, 0.0)) for a in axes])  # type: ignore[call-overload]
         return PredictionPrompt(trial, command, step.label)
 
-    def submit_prediction(self, clicked: Sequence[float]) -> PredictionResult:
+    def submit_prediction(self, clicked: Sequence[float], *, advance: bool = True) -> PredictionResult:
+        """Record the click and the true outcome; ``advance=False`` leaves the step for the caller to
+        end with :meth:`advance` once the outcome has been shown (a reload before then shows it again)."""
         prompt = self.prediction()
         click = np.asarray(clicked, float)
         if click.shape != (2,) or not np.all(np.isfinite(click)) or np.any(np.abs(click) > SPEC.arena * 2):
@@ -193,6 +197,10 @@ class ParticipantSession:
         row = self.store.open_trial(
             self.participant.id, self._offset, "prediction", step.condition, None, layout_dict(trial)
         )
+        if row.outcome is not None:  # already answered before a reload: keep the first answer only
+            if advance:
+                self.advance()
+            return PredictionResult(outcome.path, click, error, trial.show_outcome)
         self.store.record_prediction(
             self.participant.id,
             row.id,
@@ -207,7 +215,8 @@ class ParticipantSession:
             },
         )
         self.store.close_trial(row.id, "predicted")
-        self.advance()
+        if advance:
+            self.advance()
         return PredictionResult(outcome.path, click, error, trial.show_outcome)
 
     # -- teleop --------------------------------------------------------------------------------

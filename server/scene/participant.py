@@ -60,6 +60,8 @@ class ParticipantScene:
     def stop(self, message: str | None = None, timeout: float = 5.0) -> None:
         self.stopped.set()
         self._click_event.set()
+        with contextlib.suppress(Exception):  # a tab that lost the session keeps no live controls
+            self._controls(False)
         if message is not None:
             with contextlib.suppress(Exception):  # the client may already be gone; nothing left to tell
                 self.status.content = message
@@ -69,6 +71,8 @@ class ParticipantScene:
     # -- GUI ----------------------------------------------------------------------------------
     def _build_gui(self) -> None:
         gui = self.client.gui
+        # Participants need none of viser's share and logo chrome.
+        gui.configure_theme(show_logo=False, show_share_button=False, control_width="medium")
         self.status = gui.add_markdown("Loading…")
         self.slider = gui.add_slider("Your control (left / right)", min=-1.0, max=1.0, step=0.05, initial_value=0.0)
         self.left = gui.add_button("◀ Hold to steer left")
@@ -194,7 +198,7 @@ class ParticipantScene:
                 return
         click = self.clicked
         with self.live.lock:
-            result = self.live.session.submit_prediction(click)
+            result = self.live.session.submit_prediction(click, advance=False)
         scene.mark("clicked", click, PREDICTION, "your guess")
         if result.show:
             scene.path_line("outcome", result.path, REACHED)
@@ -203,6 +207,8 @@ class ParticipantScene:
         else:
             self.status.content = f"**{progress}**\n\nThanks! Press **Next**."
         self._wait_next()
+        with self.live.lock:  # only now: the page would otherwise replace the scene before the outcome is seen
+            self.live.session.advance()
 
     def _wait_next(self, auto_s: float = 6.0) -> None:
         self._click_event.clear()
@@ -264,6 +270,6 @@ class ParticipantScene:
         self._controls(False)
         message = "**Goal reached — well done!**" if trial.outcome == "success" else "**Time is up** for this trial."
         self.status.content = f"**{progress}**\n\n{message}"
+        self._sleep(1.5)  # the outcome is seen before the session moves on (and the page changes view)
         with self.live.lock:
             self.live.session.finish_teleop(trial)
-        self._sleep(1.5)

@@ -25,6 +25,7 @@ ARROW = (230, 159, 0)
 PREDICTION = (204, 121, 167)
 CAMERA_HEIGHT = 5.2
 TRAIL_CHUNK = 20
+TRAIL_EVERY = 2
 CAMERA_FOV = 0.9  # radians; the arena [-2, 2]^2 fills the view at 1280x720
 
 
@@ -72,6 +73,10 @@ class TaskScene:
         with client.atomic():
             scene.reset()
             scene.set_up_direction("+z")
+            # Flat, even light: the default lights and environment map wash the Okabe-Ito colours out.
+            scene.configure_default_lights(False)
+            scene.configure_environment_map(None)
+            scene.add_light_ambient("/light", intensity=2.6)
             scene.add_box(
                 "/task/arena",
                 dimensions=(2 * SPEC.arena, 2 * SPEC.arena, 0.001),
@@ -128,7 +133,9 @@ class TaskScene:
                 self._reached = reached
                 for handle, done in zip(self.subgoals, reached, strict=False):
                     handle.color = REACHED if done else SUBGOAL
-            if self.trail_on and len(self.path) >= 2:
+            # The trail follows every TRAIL_EVERY frames: it trails the robot by at most ~0.1 s, and a
+            # frame then carries one small message (the robot's position) instead of two.
+            if self.trail_on and len(self.path) >= 2 and len(self.path) % TRAIL_EVERY == 0:
                 self._draw_trail()
 
     def _draw_trail(self) -> None:

@@ -90,3 +90,15 @@ def test_actions_out_of_turn_and_bad_answers_are_refused(demo) -> None:  # type:
         session.submit_answers({"predictable": 9})
     with pytest.raises(AnswerError, match="unknown questionnaire item 'hack'"):
         session.submit_answers({"hack": 1})
+
+
+def test_a_prediction_answered_before_a_reload_is_kept_once(demo) -> None:  # type: ignore[no-untyped-def]
+    store = MemoryStore()
+    session = _session(demo, store)
+    skip_to(session, "prediction")
+    first = session.submit_prediction([0.1, 0.2], advance=False)  # the scene shows the outcome first
+    again = ParticipantSession(session.definition, session.task, session.participant, store)
+    assert again.step.phase == "prediction"  # a reload before Next: the same step
+    again.submit_prediction([0.9, 0.9])
+    assert len(store.predictions) == 1 and store.predictions[0]["clicked"] == [0.1, 0.2]
+    assert first.error == pytest.approx(store.predictions[0]["error"])
