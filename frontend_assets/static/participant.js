@@ -113,7 +113,25 @@
       win.addEventListener("keydown", onKey, true);
       win.addEventListener("keyup", onKey, true);
       win.addEventListener("blur", release);
+      guardCamera(win);
     } catch (_) { /* not same-origin: the scene's own controls still work */ }
+  }
+
+  // viser's camera has no lock: drags, wheel and right-clicks that start on the 3-D canvas never
+  // reach it, so the top-down view cannot be lost. Clicks (predictions) and the panel's own
+  // widgets (the slider is dragged too) are untouched.
+  function guardCamera(win) {
+    let fromCanvas = false;
+    const onCanvas = (e) => e.target && e.target.tagName === "CANVAS";
+    const stop = (e) => { e.stopImmediatePropagation(); e.preventDefault(); };
+    win.addEventListener("pointerdown", (e) => {
+      fromCanvas = onCanvas(e);
+      if (fromCanvas && e.button !== 0) stop(e);
+    }, true);
+    win.addEventListener("pointerup", () => { fromCanvas = false; }, true);
+    win.addEventListener("pointermove", (e) => { if (fromCanvas && e.buttons) e.stopImmediatePropagation(); }, true);
+    win.addEventListener("wheel", (e) => { if (onCanvas(e)) stop(e); }, { capture: true, passive: false });
+    win.addEventListener("contextmenu", stop, true);
   }
 
   // -- rendering ----------------------------------------------------------------------------------
