@@ -207,6 +207,8 @@ class ParticipantScene:
         else:
             self.status.content = f"**{progress}**\n\nThanks! Press **Next**."
         self._wait_next()
+        if self.stopped.is_set():
+            return  # left before Next: the click is kept, and the next connection shows its outcome again
         with self.live.lock:  # only now: the page would otherwise replace the scene before the outcome is seen
             self.live.session.advance()
 
