@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/bootstrap.sh
-if [ -z "${ADMIN_TOKEN:-}" ] && ! grep -qs '^ADMIN_TOKEN=' .env; then
+if [ -z "${ADMIN_TOKEN:-}" ] && ! grep -qsE '^ADMIN_TOKEN=.+' .env; then
   exec .venv/bin/ioda serve --dev "$@"
 fi
 exec .venv/bin/ioda serve "$@"
