@@ -62,12 +62,9 @@ class LiveSession:
     """The participant's latest command per axis, from the slider, the hold buttons or the keyboard."""
     touched_at: float = 0.0
     """``time.monotonic()`` when ``last_seen_at`` was last written for this participant."""
-    command_at: float = 0.0
-    """``time.perf_counter()`` of the latest command (the latency measurement reads it)."""
 
     def set_command(self, value: float, axis: int) -> None:
         self.command[axis] = float(np.clip(value, -1.0, 1.0))
-        self.command_at = time.perf_counter()
 
 
 class Platform:
@@ -201,9 +198,8 @@ class Platform:
             self._tokens[token] = pid
             return self._live.setdefault(pid, LiveSession(session, token))
 
-    def set_command(self, token: str, value: float, *, axis: str | None = None, source: str = "") -> None:
-        """The participant's control input; the running trial reads it at its next tick."""
-        del source  # every source feeds the same command; kept for call sites to say where it came from
+    def set_command(self, token: str, value: float, *, axis: str | None = None) -> None:
+        """The participant's control input (slider, keyboard); the running trial reads it at its next tick."""
         entry = self._entry(token)
         axes = entry.session.task.partition.user_axes
         name = axis or axes[0]

@@ -15,7 +15,7 @@ import numpy as np
 
 from policies.bundle import Bundle, load_bundle
 from policies.controllers import Controller, make_controller
-from policies.envs import SPEC, GoalNav2DVec, task
+from policies.envs import GoalNav2DVec
 from policies.history import History
 from policies.partition import Partition
 from policies.projection import Projector
@@ -87,10 +87,6 @@ class StudyTask:
             path.append(env.pos[0].copy())
             env.done[:] = False  # the trial asks where the robot is after k steps, goal or not
         return Outcome(np.array(path))
-
-
-def inside_workspace(pos: Sequence[float]) -> bool:
-    return bool(task.inside(np.asarray(pos, float), SPEC))
 
 
 @lru_cache(maxsize=4)

@@ -26,7 +26,6 @@ class Clock:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"clock-{hz:g}Hz", daemon=True)
         self._thread.start()
-        self.late_ticks = 0
 
     def add(self, key: int, job: Job) -> None:
         with self._lock:
@@ -45,10 +44,7 @@ class Clock:
         next_tick = time.perf_counter()
         while not self._stop.is_set():
             # A late tick is not followed by catch-up ticks: the participant would see a jump, then a burst.
-            now = time.perf_counter()
-            if now > next_tick + self.period:
-                self.late_ticks += 1
-            next_tick = max(next_tick + self.period, now)
+            next_tick = max(next_tick + self.period, time.perf_counter())
             if self._stop.wait(max(0.0, next_tick - time.perf_counter())):
                 return
             with self._lock:

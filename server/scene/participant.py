@@ -49,8 +49,6 @@ class ParticipantScene:
         self._click_event = threading.Event()
         self._hold = (0.0, 0.0)  # (value, time of the last repeat)
         self._thread = threading.Thread(target=self._run, name=f"scene-{client.client_id}", daemon=True)
-        self.intervals: list[float] = []
-        """Measured seconds between consecutive teleop ticks (the benchmark reads them)."""
         self._build_gui()
 
     # -- lifecycle ----------------------------------------------------------------------------
@@ -82,12 +80,11 @@ class ParticipantScene:
 
         @self.slider.on_update
         def _(_: object) -> None:
-            self.platform.set_command(self.live.token, float(self.slider.value), source="slider")
+            self.platform.set_command(self.live.token, float(self.slider.value))
 
         def holder(value: float) -> Callable[[object], None]:
             def hold(_: object) -> None:
                 self._hold = (value, time.perf_counter())
-                self.live.command_at = time.perf_counter()
 
             return hold
 
@@ -241,16 +238,11 @@ class ParticipantScene:
         )
         sink = self.platform.store.steps
         finished = threading.Event()
-        last = [0.0]
 
         def tick() -> bool:
             if self.stopped.is_set() or trial.done:
                 finished.set()
                 return False
-            now = time.perf_counter()
-            if last[0]:
-                self.intervals.append(now - last[0])
-            last[0] = now
             command = self.command()
             record, view = trial.tick(command)
             sink.submit(record)

@@ -112,6 +112,6 @@ async def control_socket(ws: WebSocket) -> None:
             except (ValueError, KeyError, TypeError):
                 await ws.send_json({"error": 'a control message is {"value": a number from -1 to 1}'})
                 continue
-            platform.set_command(token, value, source="keyboard")
+            platform.set_command(token, value)
     except WebSocketDisconnect:
-        platform.set_command(token, 0.0, source="keyboard")
+        platform.set_command(token, 0.0)

@@ -55,17 +55,18 @@ class SceneServer:
         if self.server is not None:
             self.server.stop()
 
-    @property
-    def scenes(self) -> list[ParticipantScene]:
-        with self._lock:
-            return list(self._by_client.values())
-
     def drop(self, participant_id: int, message: str) -> None:
         """Stop a participant's scene (withdrawn), telling them why."""
         with self._lock:
             scene = self._by_participant.pop(participant_id, None)
         if scene is not None:
             scene.stop(message)
+
+    @property
+    def scenes(self) -> list[ParticipantScene]:
+        """The connected participants' scenes (tests read the server-side camera through them)."""
+        with self._lock:
+            return list(self._by_client.values())
 
     def _connect(self, client: viser.ClientHandle) -> None:
         try:
