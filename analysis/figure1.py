@@ -13,18 +13,13 @@ from typing import Any
 
 import numpy as np
 
+from analysis.figures import TRAJECTORY_COLOURS, draw_layout, draw_workspace, layout_legend
 from policies.bundle import Bundle, load_bundle
 from policies.envs import SPEC
 from policies.layouts import Layouts, figure1_layouts
 from policies.partition import Partition
 from policies.simulate import Expectation, SimResult, simulate
 from policies.users import ScriptedUser, UserConfig
-
-# Okabe-Ito colours: distinguishable with every common colour-vision deficiency.
-SUBGOAL_COLOURS = ("#0072B2", "#009E73")
-GOAL_COLOUR = "#D55E00"
-WORKSPACE_GRAY = "#d9d9d9"
-TRAJECTORY_COLOURS = ("#0072B2", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000")
 
 
 @dataclass(frozen=True)
@@ -60,7 +55,6 @@ def figure1(out: Path, episodes: int = 100, seed: int = 0, shown: int = 6) -> di
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
 
     layouts = figure1_layouts(episodes, seed=seed)
     bundles = {v: load_bundle(v) for v in {p.variant for p in PANELS}}
@@ -69,16 +63,12 @@ def figure1(out: Path, episodes: int = 100, seed: int = 0, shown: int = 6) -> di
     fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.9), constrained_layout=True)
     for ax, panel in zip(axes, PANELS, strict=True):
         res = results[panel.key]
-        lo, hi = SPEC.low, SPEC.high
-        ax.add_patch(Rectangle(tuple(lo), *(hi - lo), color=WORKSPACE_GRAY, zorder=0, label="workspace"))
+        draw_workspace(ax)
         for i in range(min(shown, episodes)):
             colour = TRAJECTORY_COLOURS[i % len(TRAJECTORY_COLOURS)]
             traj = res.trajectories[i]
             ax.plot(traj[:, 0], traj[:, 1], color=colour, lw=1.6, alpha=0.9, zorder=2)
-            ax.plot(*layouts.starts[i], "o", color=colour, ms=5, mfc="white", zorder=3)
-            for sg in layouts.subgoals[i]:
-                ax.plot(*sg, "o", color=colour, ms=10, alpha=0.8, zorder=3)
-            ax.plot(*layouts.goals[i], "*", color=colour, ms=14, mec="black", mew=0.6, zorder=4)
+            draw_layout(ax, layouts.starts[i], layouts.subgoals[i], layouts.goals[i], colour)
         rate = res.summary()["success_rate"]
         ax.set_title(f"{panel.title}\nsuccess {rate:.0%} of {episodes} tasks", fontsize=11)
         ax.set_xlim(-SPEC.arena * 0.85, SPEC.arena * 0.85)
@@ -86,13 +76,7 @@ def figure1(out: Path, episodes: int = 100, seed: int = 0, shown: int = 6) -> di
         ax.set_aspect("equal")
         ax.set_xlabel("x (user)")
         ax.set_ylabel("y (policy)")
-    handles = [
-        plt.Line2D([], [], marker="o", ls="", color="gray", mfc="white", label="start"),
-        plt.Line2D([], [], marker="o", ls="", color="gray", ms=10, label="subgoal (outside the workspace)"),
-        plt.Line2D([], [], marker="*", ls="", color="gray", mec="black", ms=14, label="goal"),
-        Rectangle((0, 0), 1, 1, color=WORKSPACE_GRAY, label="workspace"),
-    ]
-    fig.legend(handles=handles, loc="lower center", ncol=4, bbox_to_anchor=(0.5, -0.08), frameon=False)
+    fig.legend(handles=layout_legend(), loc="lower center", ncol=4, bbox_to_anchor=(0.5, -0.08), frameon=False)
     out.mkdir(parents=True, exist_ok=True)
     fig.savefig(out / "figure1.png", dpi=130, bbox_inches="tight")
     plt.close(fig)

@@ -7,6 +7,7 @@ analysis can compare how often each condition was out of distribution.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -64,6 +65,15 @@ class _Base:
             return np.asarray(dist), np.asarray(idx)
         return np.asarray(self.detector.score(states)), None
 
+    def gate(self, score: np.ndarray) -> np.ndarray:
+        """Which rows act on their nearest state of D instead of the real one."""
+        raise NotImplementedError
+
+    def decide(self, states: np.ndarray) -> Decision:
+        states = np.asarray(states, dtype=np.float64)
+        score, idx = self._score(states)
+        return self._finish(states, score, self.gate(score), idx)
+
     def _finish(self, states: np.ndarray, score: np.ndarray, mask: np.ndarray, idx: np.ndarray | None) -> Decision:
         acted_on = states
         if mask.all():
@@ -81,10 +91,8 @@ class NaiveController(_Base):
 
     condition: Condition = "naive"
 
-    def decide(self, states: np.ndarray) -> Decision:
-        states = np.asarray(states, dtype=np.float64)
-        score, _ = self._score(states)
-        return self._finish(states, score, np.zeros(len(states), dtype=bool), None)
+    def gate(self, score: np.ndarray) -> np.ndarray:
+        return np.zeros(len(score), dtype=bool)
 
 
 class IODAController(_Base):
@@ -92,10 +100,8 @@ class IODAController(_Base):
 
     condition: Condition = "ioda"
 
-    def decide(self, states: np.ndarray) -> Decision:
-        states = np.asarray(states, dtype=np.float64)
-        score, idx = self._score(states)
-        return self._finish(states, score, score > self.detector.threshold, idx)
+    def gate(self, score: np.ndarray) -> np.ndarray:
+        return score > self.detector.threshold
 
 
 class AlwaysProjectController(_Base):
@@ -103,10 +109,46 @@ class AlwaysProjectController(_Base):
 
     condition: Condition = "always-project"
 
-    def decide(self, states: np.ndarray) -> Decision:
-        states = np.asarray(states, dtype=np.float64)
-        score, idx = self._score(states)
-        return self._finish(states, score, np.ones(len(states), dtype=bool), idx)
+    def gate(self, score: np.ndarray) -> np.ndarray:
+        return np.ones(len(score), dtype=bool)
+
+
+def decide_each(controllers: Sequence[Controller], states: np.ndarray) -> list[Decision]:
+    """Row i of ``states`` decided by ``controllers[i]``: the same decisions as one ``decide`` per row.
+
+    The served study runs one controller per participant (each with their own history D) but the same
+    policy and detector: those run once for all the rows that share them, and only the projection
+    onto D is per participant. That is what keeps dozens of participants within one 20 Hz tick.
+    """
+    states = np.asarray(states, dtype=np.float64)
+    if len(controllers) == 1:
+        return [controllers[0].decide(states)]
+    out: list[Decision | None] = [None] * len(controllers)
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, c in enumerate(controllers):
+        if isinstance(c, _Base) and not c._shared:
+            groups.setdefault((id(c.actor), id(c.detector)), []).append(i)
+        else:  # a kNN detector on a participant's own tree has nothing to share
+            out[i] = c.decide(states[i : i + 1])
+    for rows in groups.values():
+        first = controllers[rows[0]]
+        assert isinstance(first, _Base)
+        block = states[rows]
+        score = np.asarray(first.detector.score(block))
+        acted_on = block.copy()
+        imagined = np.zeros(len(rows), dtype=bool)
+        for j, i in enumerate(rows):
+            c = controllers[i]
+            assert isinstance(c, _Base)
+            if c.gate(score[j : j + 1])[0]:
+                imagined[j] = True
+                acted_on[j] = c.projector.states[c.projector.nearest(block[j : j + 1])[1][0]]
+        action = first.actor(acted_on)
+        ood = score > first.detector.threshold
+        for j, i in enumerate(rows):
+            r = slice(j, j + 1)
+            out[i] = Decision(action[r], ood[r], score[r], acted_on[r], imagined[r])
+    return [d for d in out if d is not None]
 
 
 _CLASSES: dict[str, type[_Base]] = {

@@ -3,9 +3,16 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/bootstrap.sh
-# The browser tests drive Debian's Chromium through Playwright (playwright install cannot download one here).
-if [ ! -x /usr/bin/chromium ] && command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
-  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+# Debian packages the tests use, installed when missing (as root, with apt): the browser tests drive Chromium
+# through Playwright (playwright install cannot download one here); the deployment tests run nginx in front of
+# the app instances and validate docker-compose.yml with docker-compose, whose `config` needs no Docker engine.
+missing=()
+[ -x /usr/bin/chromium ] || missing+=(chromium)
+[ -x /usr/sbin/nginx ] || missing+=(nginx)
+[ -x /usr/bin/docker-compose ] || missing+=(docker-compose)
+if [ ${#missing[@]} -gt 0 ] && command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null; } ||
+    echo "test.sh: could not install ${missing[*]}; the tests that need them skip, saying so" >&2
 fi
 # PostgreSQL tests use this server when it answers; they skip, saying so, when none is reachable.
 export IODA_TEST_POSTGRES_URL=${IODA_TEST_POSTGRES_URL:-postgresql+psycopg://postgres@127.0.0.1:5432/test}

@@ -28,6 +28,9 @@ from study.session import SessionError
 log = logging.getLogger("ioda.server")
 MAX_BODY_BYTES = 1_000_000
 """Largest request body accepted: a study YAML or a questionnaire is a few kB."""
+UVICORN_OPTIONS = {"ws_per_message_deflate": False}
+"""How every server of this app runs: viser's frames are zstd-compressed already, so deflating the
+scene socket again would cost CPU at both ends for nothing."""
 
 
 class BodyLimit:
@@ -112,6 +115,9 @@ def create_app(settings: Settings, studies: Sequence[str] = (), *, scene: bool =
         title="IODA study platform",
         summary="Partitioned-control user studies with RL policies and IODA.",
         lifespan=lifespan,
+        # No OpenTelemetry here: its per-request and per-message provider look-ups were ~7% of the
+        # server's time with dozens of participants in teleop.
+        telemetry={"tracing": False, "metrics": False, "logs": False},
     )
     app.state.settings = settings
     app.state.ready = False

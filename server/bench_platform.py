@@ -31,52 +31,68 @@ from server.scene.raw_client import RawViserClient
 LOAD_STUDY = Path(__file__).resolve().parents[1] / "frontend_assets" / "studies" / "load-test.yaml"
 
 
+COMMAND_CHANGES_HZ = 5.0
+"""How often a headless participant changes their command. The page sends a command only when a key,
+the slider or a hold button changes it; a person steering does that a few times a second."""
+
+
 @dataclass
 class HeadlessParticipant:
     base: str
     token: str
+    http: httpx.Client
     scene: RawViserClient | None = None
 
     @classmethod
     def join(cls, base: str, slug: str) -> HeadlessParticipant:
-        with httpx.Client(base_url=base, follow_redirects=False, timeout=30) as http:
-            response = http.get(f"/join/{slug}")
-            token = response.cookies.get("ioda_token") or http.cookies.get("ioda_token")
-            if not token:
-                raise RuntimeError(f"join gave no token (HTTP {response.status_code})")
-        participant = cls(base, token)
+        # One connection pool per participant for the whole run, like a browser tab's.
+        http = httpx.Client(base_url=base, follow_redirects=False, timeout=30)
+        response = http.get(f"/join/{slug}")
+        token = response.cookies.get("ioda_token") or http.cookies.get("ioda_token")
+        if not token:
+            http.close()
+            raise RuntimeError(f"join gave no token (HTTP {response.status_code})")
+        http.headers["X-Participant-Token"] = token
+        participant = cls(base, token, http)
         participant.pass_pages()
         return participant
 
     def pass_pages(self) -> str:
         """Click through consent and instruction pages, as a participant does; the phase reached."""
-        headers = {"X-Participant-Token": self.token}
-        with httpx.Client(base_url=self.base, timeout=30) as http:
-            while True:
-                phase = http.get("/api/session", headers=headers).json()["phase"]
-                if phase not in ("consent", "instructions"):
-                    return str(phase)
-                route = "consent" if phase == "consent" else "continue"
-                http.post(f"/api/session/{route}", headers=headers).raise_for_status()
+        while True:
+            phase = self.http.get("/api/session").json()["phase"]
+            if phase not in ("consent", "instructions"):
+                return str(phase)
+            route = "consent" if phase == "consent" else "continue"
+            self.http.post(f"/api/session/{route}").raise_for_status()
 
-    def run(self, stop: threading.Event, rate_hz: float = 20.0) -> None:
+    def follow(self, stop: threading.Event) -> None:
+        """What the page does in the scene phases: long-poll the session, pass the pages it lands on."""
+        offset = -1
+        while not stop.is_set():
+            try:
+                state = self.http.get("/api/session", params={"after": offset, "wait": 25}).json()
+            except httpx.HTTPError:
+                return  # closed at the end of the run
+            offset = state["offset"]
+            if state["phase"] in ("consent", "instructions"):
+                self.pass_pages()
+
+    def run(self, stop: threading.Event) -> None:
         ws_base = self.base.replace("http://", "ws://")
         cookie = f"ioda_token={self.token}"
-        self.scene = RawViserClient(f"{ws_base}/scene/ws", self.token, cookie)
+        self.scene = RawViserClient(f"{ws_base}/scene/ws", self.token, cookie, record=False)
         control = connect(f"{ws_base}/scene/control", additional_headers={"Cookie": cookie})
+        threading.Thread(target=self.follow, args=(stop,), daemon=True).start()
         rng = np.random.default_rng(abs(hash(self.token)) % 2**32)
-        last_page_check = 0.0
         try:
             while not stop.is_set():
-                if time.monotonic() - last_page_check > 1.0:  # the page polls too: pass instruction pages
-                    last_page_check = time.monotonic()
-                    self.pass_pages()
-                # A steering participant: changes their command a few times a second, like a person.
                 control.send(json.dumps({"value": float(np.clip(rng.normal(0, 0.7), -1, 1))}))
-                stop.wait(1.0 / rate_hz)
+                stop.wait(1.0 / COMMAND_CHANGES_HZ)
         finally:
             control.close()
             self.scene.close()
+            self.http.close()
 
 
 def step_intervals(database_url: str, since: float) -> np.ndarray:
@@ -103,13 +119,31 @@ def step_intervals(database_url: str, since: float) -> np.ndarray:
     return np.array(gaps)
 
 
+def _wait_in_teleop(database_url: str, participants: int, timeout: float = 120.0) -> None:
+    engine = create_engine(database_url)
+    query = text("SELECT count(DISTINCT participant_id) FROM trial WHERE kind = 'teleop' AND ended_at IS NULL")
+    deadline = time.monotonic() + timeout
+    try:
+        while time.monotonic() < deadline:
+            with engine.connect() as conn:
+                if conn.execute(query).scalar_one() >= participants:
+                    return
+            time.sleep(0.5)
+        raise RuntimeError(f"not all {participants} participants reached teleop within {timeout:.0f} s")
+    finally:
+        engine.dispose()
+
+
 def run_level(base: str, database_url: str, participants: int, seconds: float) -> dict[str, float]:
     people = [HeadlessParticipant.join(base, "load-test") for _ in range(participants)]
     stop = threading.Event()
     threads = [threading.Thread(target=p.run, args=(stop,), daemon=True) for p in people]
     for t in threads:
         t.start()
-    time.sleep(4.0)  # the familiarisation rollout plays first, at 4x speed
+    # The familiarisation rollout plays first (at 4x speed), and its end writes what was seen: measure
+    # only once every participant is steering, so the window holds N participants in teleop throughout.
+    _wait_in_teleop(database_url, participants)
+    time.sleep(1.0)
     since = time.time()
     time.sleep(seconds)
     stop.set()

@@ -101,10 +101,10 @@ def cmd_bench(args: argparse.Namespace) -> None:
 
 
 def cmd_serve(args: argparse.Namespace) -> None:
-    import uvicorn
-
-    from server.app import create_app
+    from server.app import UVICORN_OPTIONS, create_app
+    from server.db.engine import make_engine
     from server.headless import DEMO_STUDY, study_source
+    from server.serving import serve
     from server.settings import Settings
     from study.definition import load_study
 
@@ -114,6 +114,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
     except FileNotFoundError as exc:
         raise CliError(str(exc)) from exc
     slugs = [load_study(src).slug for src in sources]  # validate before anything starts
+    make_engine(settings.database_url).dispose()  # an unreachable database: one line here, not a startup traceback
     app = create_app(settings, sources)
     for slug in slugs:
         print(f"participant link: {settings.public_url}/join/{slug}")
@@ -122,7 +123,25 @@ def cmd_serve(args: argparse.Namespace) -> None:
         assert settings.admin_token is not None
         print(f"dev mode, generated admin token: {settings.admin_token.get_secret_value()}")
     sys.stdout.flush()
-    uvicorn.run(app, host=settings.host, port=settings.http_port, log_level=args.log_level)
+    # SIGTERM pauses the participants and flushes every step first (server/serving.py), then exits 0.
+    serve(app, settings.host, settings.http_port, log_level=args.log_level, **UVICORN_OPTIONS)
+
+
+def cmd_migrate(args: argparse.Namespace) -> None:
+    from alembic.util import CommandError
+
+    from server.db.engine import safe_url
+    from server.db.migrate import current_revision, head_revision, upgrade
+    from server.settings import DatabaseSettings
+
+    url = args.db or DatabaseSettings().database_url  # no admin token needed to migrate
+    before = current_revision(url)
+    try:
+        upgrade(url)
+    except CommandError as exc:  # e.g. a revision this code does not know: the database is from a newer release
+        raise CliError(f"{exc} (is the database newer than this version of the platform?)") from exc
+    after = current_revision(url)
+    _emit({"database": safe_url(url), "from": before or "empty", "to": after, "head": head_revision()}, args.json)
 
 
 def cmd_simulate_study(args: argparse.Namespace) -> None:
@@ -166,6 +185,36 @@ def cmd_bench_platform(args: argparse.Namespace) -> None:
             f"p99 {r['interval_ms_p99']:.1f} ms, {r['steps_per_s']:.0f} steps/s logged"
         )
     print(f"largest level holding p99 <= {args.p99_limit_ms} ms: {summary['max_participants_holding']}")
+
+
+def cmd_analyze(args: argparse.Namespace) -> None:
+    from analysis.analyze import AnalysisError, analyze
+
+    if args.db:
+        url = args.db
+    else:
+        from server.settings import Settings
+
+        url = Settings(dev=True).database_url
+    out = Path(args.out)
+    try:
+        result = analyze(url, args.study, out, metric=args.metric)
+    except AnalysisError as exc:
+        raise CliError(str(exc)) from exc
+    per = result.summary["per_condition"]
+    summary: dict[str, Any] = {
+        "study": result.study["slug"],
+        "participants": result.summary["n_participants"],
+        **{f"success {c}": per[c]["success_pooled"]["rate"] for c in result.conditions},
+        "report": str(result.report),
+        "seconds": round(result.seconds, 2),
+    }
+    if args.json:
+        _emit(summary | {"problems": result.problems}, True)
+    else:
+        _emit(summary, False)
+    if result.problems:  # what could be computed is written; the rest is one line and exit code 2
+        raise CliError(f"{'; '.join(result.problems)} (the rest is in {out})")
 
 
 def _positive(text: str) -> int:
@@ -228,6 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dev", action="store_true", help="development mode: generate and print an admin token")
     p.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"))
 
+    p = add("migrate", cmd_migrate, "Apply the database migrations (Alembic) up to this version; serve does it too.")
+    p.add_argument("--db", help="SQLAlchemy URL (default: DATABASE_URL, else the embedded SQLite file)")
+
     p = add("simulate-study", cmd_simulate_study, "Run scripted participants through a study into the database.")
     p.add_argument("--study", required=True, help="a study YAML file, or the slug of a shipped study")
     p.add_argument("--participants", type=_positive, required=True)
@@ -239,6 +291,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=20.0, help="teleop time measured per level")
     p.add_argument("--p99-limit-ms", type=float, default=60.0)
     p.add_argument("--db", help="SQLAlchemy URL to use instead of a fresh SQLite file per level")
+
+    p = add("analyze", cmd_analyze, "Analyse a study: tidy tables, measures, statistics, figures and report.html.")
+    p.add_argument("--study", required=True, help="the study's slug")
+    p.add_argument("--out", required=True, help="output folder (created; its files are overwritten)")
+    p.add_argument("--db", help="SQLAlchemy URL (default: DATABASE_URL, else the embedded SQLite file)")
+    p.add_argument("--metric", choices=("l1", "l2", "linf"), default="l1", help="d of the prediction error")
 
     p = add("bench", cmd_bench, "Benchmark the IODA decision and batched simulation.")
     p.add_argument("--variant", choices=VARIANTS, default="exit-penalty")

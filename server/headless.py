@@ -7,6 +7,7 @@ browser would, through the same store and batching writer, so the rows are the b
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +44,15 @@ def study_source(study: str) -> str:
     raise FileNotFoundError(f"no study file or shipped study named {study!r}")
 
 
-def simulate_study(url: str, source: str, participants: int, seed: int = 0) -> SimulatedStudy:
+def simulate_study(
+    url: str,
+    source: str,
+    participants: int,
+    seed: int = 0,
+    by_condition: Mapping[str, Mapping[str, float]] | None = None,
+) -> SimulatedStudy:
+    """Run ``participants`` scripted participants; ``by_condition`` overrides their behaviour per condition
+    (see :class:`study.headless.ScriptedParticipantConfig`)."""
     upgrade(url)
     engine = make_engine(url)
     writer = RecordWriter(engine)
@@ -54,7 +63,8 @@ def simulate_study(url: str, source: str, participants: int, seed: int = 0) -> S
         for i in range(participants):
             row = platform.join(runtime.definition.slug)
             with platform.live(row.token) as live:
-                run_participant(live.session, ScriptedParticipantConfig(seed=seed * 100_003 + i))
+                config = ScriptedParticipantConfig(seed=seed * 100_003 + i, by_condition=by_condition or {})
+                run_participant(live.session, config)
             platform.forget(row.id)
         writer.flush()
         seconds = time.perf_counter() - started

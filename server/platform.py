@@ -198,6 +198,16 @@ class Platform:
             self._tokens[token] = pid
             return self._live.setdefault(pid, LiveSession(session, token))
 
+    def offset(self, token: str) -> int | None:
+        """The participant's current step offset, or None once the session is no longer live.
+
+        Lock-free: the long poll reads it ten times a second per waiting page, and an int read is atomic.
+        """
+        try:
+            return self._entry(token).session.offset
+        except PlatformError:
+            return None
+
     def set_command(self, token: str, value: float, *, axis: str | None = None) -> None:
         """The participant's control input (slider, keyboard); the running trial reads it at its next tick."""
         entry = self._entry(token)

@@ -8,7 +8,8 @@ questionnaires from how their block went. Everything lands in the same rows as a
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -28,6 +29,14 @@ class ScriptedParticipantConfig:
     """Std of the predicted click around W's prediction (world units)."""
     tremor_std: float = 0.1
     lag_steps: int = 2
+    by_condition: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    """Overrides of the fields above under one condition, e.g. ``{"naive": {"lag_steps": 10, "click_noise": 0.3}}``:
+    a simulated study with a known effect of its own, on top of the one the controllers make."""
+
+    def under(self, condition: str | None) -> ScriptedParticipantConfig:
+        """The config in force under ``condition`` (``self`` when nothing is overridden for it)."""
+        changes = self.by_condition.get(condition or "", {})
+        return replace(self, **changes, by_condition={}) if changes else self  # type: ignore[arg-type]
 
 
 def expected_position(
@@ -73,7 +82,15 @@ def drive_teleop(trial: TeleopTrial, user: ScriptedUser, sink: RecordSink) -> No
 def run_participant(session: ParticipantSession, config: ScriptedParticipantConfig) -> None:
     """Walk the session from wherever it stands to the completion step."""
     rng = np.random.default_rng(config.seed)
-    user = ScriptedUser(UserConfig(tremor_std=config.tremor_std, lag_steps=config.lag_steps, seed=config.seed))
+    users: dict[str | None, ScriptedUser] = {}  # one per condition that overrides the user, else the shared one
+
+    def user_for(condition: str | None) -> ScriptedUser:
+        own = config.under(condition)
+        key = condition if own is not config else None
+        if key not in users:
+            users[key] = ScriptedUser(UserConfig(tremor_std=own.tremor_std, lag_steps=own.lag_steps, seed=config.seed))
+        return users[key]
+
     block_results: dict[int, list[bool]] = {}
     while not session.finished:
         phase = session.step.phase
@@ -90,9 +107,10 @@ def run_participant(session: ParticipantSession, config: ScriptedParticipantConf
                 prompt.command,
                 prompt.trial.steps_ahead,
             )
-            session.submit_prediction(guess + rng.normal(0, config.click_noise, 2))
+            session.submit_prediction(guess + rng.normal(0, config.under(session.step.condition).click_noise, 2))
         elif phase == "teleop":
             block = session.step.block or 0
+            user = user_for(session.step.condition)
             trial = session.start_teleop()
             user.reset()
             drive_teleop(trial, user, session.store.steps)

@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from policies.controllers import Controller
+from policies.controllers import Controller, Decision, decide_each
 from policies.envs import GoalNav2DVec
 from policies.partition import Partition
 from study.records import StepRecord
@@ -74,14 +74,13 @@ class TeleopTrial:
         return self.outcome is not None
 
     def tick(self, user_command: Sequence[float]) -> tuple[StepRecord, TrialView]:
-        if self.done:
-            raise RuntimeError("tick on a finished trial")
-        u = np.clip(np.asarray(user_command, float), -1.0, 1.0)
-        state = self.obs[0].astype(float)
-        before = self.env.reached[0].copy()
-        decision = self.controller.decide(self.obs)
-        executed = self.partition.combine(u, decision.action[0])
-        self.obs = self.env.step(executed[None, :]).obs
+        return tick_all([self], [user_command])[0]
+
+    def _finish_step(
+        self, u: np.ndarray, state: np.ndarray, before: np.ndarray, decision: Decision, executed: np.ndarray
+    ) -> tuple[StepRecord, TrialView]:
+        """After the env step: outcome, the step's record and what the renderer shows."""
+        self.obs = self.env.obs()
         self.t += 1
         if self.env.success[0]:
             self.outcome = "success"
@@ -115,3 +114,33 @@ class TeleopTrial:
             newly_reached=tuple(int(i) for i in np.flatnonzero(reached & ~before)),
         )
         return record, view
+
+
+def tick_all(trials: Sequence[TeleopTrial], commands: Sequence[Sequence[float]]) -> list[tuple[StepRecord, TrialView]]:
+    """One control step of every trial, each with its participant's command; the same as one tick each.
+
+    A served study ticks all its running trials on one clock: the policy, the detector and the env
+    each run once for all of them rather than once per participant (see ``decide_each``).
+    """
+    if any(t.done for t in trials):
+        raise RuntimeError("tick on a finished trial")
+    us = [np.clip(np.asarray(c, float), -1.0, 1.0) for c in commands]
+    states = [t.obs[0].astype(float) for t in trials]
+    befores = [t.env.reached[0].copy() for t in trials]
+    decisions = decide_each([t.controller for t in trials], np.stack(states))
+    executed = [t.partition.combine(u, d.action[0]) for t, u, d in zip(trials, us, decisions, strict=True)]
+    groups: dict[tuple[str, bool], list[int]] = {}
+    for i, t in enumerate(trials):
+        groups.setdefault((t.env.variant, t.env.novel), []).append(i)
+    for rows in groups.values():
+        envs = [trials[i].env for i in rows]
+        if len(envs) == 1:
+            envs[0].step(executed[rows[0]][None, :])
+            continue
+        joined = GoalNav2DVec.join(envs)
+        joined.step(np.stack([executed[i] for i in rows]))
+        joined.split(envs)
+    return [
+        t._finish_step(u, s, b, d, e)
+        for t, u, s, b, d, e in zip(trials, us, states, befores, decisions, executed, strict=True)
+    ]

@@ -8,8 +8,12 @@
   const TOKEN_KEY = "viser-user:ioda-token"; // viser's localStorage namespace + the scene's key
   const SCENE = new Set(["familiarisation", "prediction", "teleop"]);
   const FINAL = new Set(["done", "ended"]);
-  const POLL_SCENE_MS = 1000; // the scene advances these phases itself
-  const POLL_PAGE_MS = 5000; // elsewhere only another tab can move the session on
+  // The scene advances its phases itself: the page long-polls, and the server answers as soon as the
+  // session leaves the step shown. Elsewhere only another tab can move the session on.
+  const LONG_POLL_S = 25;
+  const POLL_PAGE_MS = 5000;
+  const RETRY_MS = 1000;
+  const PAUSED = "The study is paused for a moment while the server restarts. Keep this page open: you will continue where you left off.";
   const CAMERA_KEYS = new Set(["w", "a", "s", "d", "q", "e", "arrowup", "arrowdown", "arrowleft", "arrowright"]);
 
   const main = document.getElementById("main");
@@ -114,7 +118,16 @@
       win.addEventListener("keyup", onKey, true);
       win.addEventListener("blur", release);
       guardCamera(win);
+      hideViewerSettings(win.document);
     } catch (_) { /* not same-origin: the scene's own controls still work */ }
+  }
+
+  // viser's panel header has a settings button (render quality, camera controls, dark mode): nothing
+  // a participant needs, and a way to lose the view. viser offers no option to hide it.
+  function hideViewerSettings(doc) {
+    const style = doc.createElement("style");
+    style.textContent = '[data-testid="floating-panel-handle"] button:has(.tabler-icon-adjustments) { display: none !important; }';
+    doc.head.appendChild(style);
   }
 
   // viser's camera has no lock: drags, wheel and right-clicks that start on the 3-D canvas never
@@ -161,13 +174,16 @@
     updateControl();
   }
 
-  async function refresh() {
+  async function refresh(wait) {
     try {
-      const r = await call("GET", "/api/session?html=true");
+      const query = wait ? "&after=" + shown.offset + "&wait=" + wait : "";
+      const r = await call("GET", "/api/session?html=true" + query);
       if (r.status === 401) { lost(); return null; }
+      // 502-504: the server is restarting (the proxy answers for it); the poll goes on and resumes the page.
+      if (r.status >= 502 && r.status <= 504) { say(PAUSED, true); return null; }
       if (r.status !== 200) return null;
       if (!busy) { render(r.data); mountScene(r.data); } // mountScene: a no-op once the frame has its src
-      if (statusEl.textContent.startsWith("Connection lost")) say("");
+      if (statusEl.textContent.startsWith("Connection lost") || statusEl.textContent === PAUSED) say("");
       return r.data;
     } catch (_) {
       say("Connection lost. Trying again…", true);
@@ -178,7 +194,16 @@
   function schedule() {
     clearTimeout(pollTimer);
     if (FINAL.has(shown.phase)) return;
-    pollTimer = setTimeout(async () => { await refresh(); schedule(); }, SCENE.has(shown.phase) ? POLL_SCENE_MS : POLL_PAGE_MS);
+    if (!SCENE.has(shown.phase)) {
+      pollTimer = setTimeout(async () => { await refresh(); schedule(); }, POLL_PAGE_MS);
+      return;
+    }
+    pollTimer = setTimeout(async () => {
+      const state = await refresh(LONG_POLL_S);
+      // Straight back to waiting; a failed poll, or one answered while an action is in flight, retries
+      // a little later, so the loop never spins.
+      pollTimer = setTimeout(schedule, state && !busy ? 0 : RETRY_MS);
+    }, 0);
   }
 
   async function act(path, body) {

@@ -7,6 +7,7 @@ and the lock-step vector env run the very same arithmetic.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -39,11 +40,11 @@ class TaskSpec:
     outside_start_fraction: float = 0.5
     """return-first variant: share of training starts drawn outside the workspace, so it learns to return."""
 
-    @property
+    @cached_property
     def low(self) -> np.ndarray:
         return np.asarray(self.workspace_low, dtype=np.float64)
 
-    @property
+    @cached_property
     def high(self) -> np.ndarray:
         return np.asarray(self.workspace_high, dtype=np.float64)
 
@@ -53,15 +54,27 @@ STATE_DIM = 4
 """Observation layout: [robot x, robot y, goal x, goal y]."""
 
 
+# The teleop loop steps one episode per participant 20 times a second, so these run on tiny arrays
+# where numpy's per-call overhead dominates: the plain ufuncs below give the same bits as
+# np.clip / np.linalg.norm / np.all at about half their cost.
+def _clip(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    return np.minimum(np.maximum(a, lo), hi)
+
+
+def length(d: np.ndarray) -> np.ndarray:
+    """Euclidean length over the last axis."""
+    return np.sqrt(np.add.reduce(d * d, axis=-1))
+
+
 def inside(pos: np.ndarray, spec: TaskSpec = SPEC) -> np.ndarray:
     """Whether each position (..., 2) lies inside the gray workspace."""
-    return np.all((pos >= spec.low) & (pos <= spec.high), axis=-1)
+    return ((pos >= spec.low) & (pos <= spec.high)).all(axis=-1)
 
 
 def move(pos: np.ndarray, action: np.ndarray, spec: TaskSpec = SPEC) -> np.ndarray:
     """T(s, a) for the robot part of the state: a velocity step, clipped to the arena."""
-    step = np.clip(action, -1.0, 1.0) * spec.max_step
-    return np.clip(pos + step, -spec.arena, spec.arena)
+    step = _clip(action, -1.0, 1.0) * spec.max_step
+    return _clip(pos + step, -spec.arena, spec.arena)
 
 
 def reward(
@@ -76,14 +89,14 @@ def reward(
 
     Returns (reward, left) where ``left`` marks an exit that ends an exit-penalty training episode.
     """
-    r = -np.linalg.norm(pos - goal, axis=-1)
+    r = -length(pos - goal)
     now_inside = inside(pos, spec)
     left = was_inside & ~now_inside
     if variant == "exit-penalty":
         r = r - spec.exit_penalty * left
     else:
         out = ~now_inside
-        r = r - out * (spec.outside_penalty + spec.y_move_penalty * np.abs(np.clip(action[..., 1], -1, 1)))
+        r = r - out * (spec.outside_penalty + spec.y_move_penalty * np.abs(_clip(action[..., 1], -1.0, 1.0)))
     return r, left
 
 
@@ -103,4 +116,4 @@ def sample_outside(rng: np.random.Generator, n: int, spec: TaskSpec = SPEC) -> n
 
 def reached(pos: np.ndarray, targets: np.ndarray, tolerance: float) -> np.ndarray:
     """Euclidean hit test of positions (..., 2) against targets (..., 2)."""
-    return np.linalg.norm(pos - targets, axis=-1) <= tolerance
+    return length(pos - targets) <= tolerance

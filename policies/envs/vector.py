@@ -6,12 +6,18 @@ that is what evaluation, rollout recording and batched scripted-user runs all wa
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from policies.envs import task
 from policies.envs.task import SPEC, TaskSpec, Variant
+
+_ROWS = ("pos", "goal", "t", "done", "at_goal", "success", "path_length")
+"""Per-episode state, one leading row each."""
+_PADDED = {"subgoals": np.nan, "has_subgoal": False, "reached": True}
+"""Per-subgoal state, and what an absent subgoal slot holds."""
 
 
 @dataclass
@@ -60,6 +66,43 @@ class GoalNav2DVec:
     def n(self) -> int:
         return len(self.pos)
 
+    @classmethod
+    def join(cls, envs: Sequence[GoalNav2DVec]) -> GoalNav2DVec:
+        """One env whose rows are the rows of ``envs`` (same variant, spec and novelty), for one step of all.
+
+        Subgoal slots are padded with absent (NaN, already reached) ones; :meth:`split` writes back.
+        """
+        first = envs[0]
+        if any(e.variant != first.variant or e.spec != first.spec or e.novel != first.novel for e in envs):
+            raise ValueError("only envs of one variant, spec and novelty can step together")
+        k = max(e.subgoals.shape[1] for e in envs)
+        n = sum(e.n for e in envs)
+        out = cls(first.variant, first.spec)
+        for name, pad in _PADDED.items():
+            like = getattr(first, name)
+            joined = np.full((n, k, *like.shape[2:]), pad, dtype=like.dtype)
+            at = 0
+            for e in envs:
+                part = getattr(e, name)
+                joined[at : at + e.n, : part.shape[1]] = part
+                at += e.n
+            setattr(out, name, joined)
+        for name in _ROWS:
+            setattr(out, name, np.concatenate([getattr(e, name) for e in envs]))
+        out.novel = first.novel
+        return out
+
+    def split(self, envs: Sequence[GoalNav2DVec]) -> None:
+        """Write this joined env's rows back into the envs it was joined from."""
+        at = 0
+        for e in envs:
+            rows = slice(at, at + e.n)
+            k = e.subgoals.shape[1]
+            for name in _ROWS:
+                setattr(e, name, getattr(self, name)[rows])
+            e.reached = self.reached[rows, :k]
+            at += e.n
+
     def obs(self) -> np.ndarray:
         return np.concatenate([self.pos, self.goal], axis=1).astype(np.float32)
 
@@ -68,7 +111,7 @@ class GoalNav2DVec:
         act = np.where(active[:, None], np.asarray(actions, dtype=np.float64), 0.0)
         was_inside = task.inside(self.pos, self.spec)
         new_pos = task.move(self.pos, act, self.spec)
-        self.path_length += np.where(active, np.linalg.norm(new_pos - self.pos, axis=1), 0.0)
+        self.path_length += np.where(active, task.length(new_pos - self.pos), 0.0)
         self.pos = new_pos
         r, left = task.reward(self.pos, self.goal, act, was_inside, self.variant, self.spec)
         if self.subgoals.shape[1]:

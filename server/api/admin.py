@@ -254,6 +254,38 @@ def list_sessions(platform: PlatformDep) -> list[LiveSessionInfo]:
     ]
 
 
+class WriterInfo(BaseModel):
+    submitted: int = Field(description="Steps handed to the writer since this instance started.")
+    written: int = Field(description="Steps committed to the database.")
+    pending: int = Field(description="Backlog: submitted, not yet written (rises while the database is slow or down).")
+    rejected: int = Field(description="Rows the database refused (reported in the log); 0 in a healthy study.")
+    retries: int = Field(description="Failed write attempts while the database was unavailable.")
+    overflows: int = Field(description="Steps refused because the backlog was full (IODA_WRITER__MAX_PENDING).")
+    healthy: bool = Field(description="False from a failed write until the next successful one.")
+    last_error: str | None
+    max_latency_seconds: float = Field(description="Longest time from a step to its commit.")
+
+
+class InstanceStatus(BaseModel):
+    ready: bool = Field(description="What /healthz says: migrated, studies loaded, scene running, not stopping.")
+    live_sessions: int = Field(description="Participant sessions loaded in this instance.")
+    connected: int = Field(description="Participants with a scene connection to this instance.")
+    writer: WriterInfo
+
+
+@router.get("/status")
+def instance_status(request: Request, platform: PlatformDep) -> InstanceStatus:
+    """This instance (behind a proxy: the one that answered): readiness, sessions and the step writer's backlog."""
+    stats = platform.writer.stats()
+    sessions = platform.live_sessions()
+    return InstanceStatus(
+        ready=bool(request.app.state.ready),
+        live_sessions=len(sessions),
+        connected=sum(entry.client_id is not None for entry in sessions),
+        writer=WriterInfo(**{name: getattr(stats, name) for name in WriterInfo.model_fields}),
+    )
+
+
 @router.get("/studies/{slug}/cells")
 def cell_counts(slug: str, platform: PlatformDep) -> CellsInfo:
     """Seats per counterbalancing cell (Latin-square row) by status, with each cell's condition order."""

@@ -8,10 +8,12 @@ condition name: steps are described by their blind labels ("Robot B") only.
 
 from __future__ import annotations
 
+import asyncio
 import math
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, HTTPException, Query, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
 from pydantic import StrictFloat, StrictInt, StrictStr
 
@@ -211,11 +213,47 @@ def session_shell(request: Request, platform: PlatformDep) -> HTMLResponse:
 
 
 # -- the JSON API ----------------------------------------------------------------------------------
+LONG_POLL_MAX_S = 30.0
+LONG_POLL_CHECK_S = 0.1
+"""How often a waiting request looks at the session (in memory): the page's heading follows the scene
+within this, at the cost of a dict look-up per waiting page."""
+
+
+async def _wait_past(request: Request, platform: Platform, token: str, after: int, seconds: float) -> None:
+    """Until the session has left step offset ``after`` (or ended), ``seconds`` have passed, or the server stops."""
+    # The first look may load the session from the database: off the event loop.
+    if await run_in_threadpool(platform.offset, token) != after:
+        return
+    deadline = asyncio.get_running_loop().time() + seconds
+    while asyncio.get_running_loop().time() < deadline:
+        await asyncio.sleep(LONG_POLL_CHECK_S)
+        # A stopping server (SIGTERM) answers at once rather than holding its shutdown for the poll.
+        if platform.offset(token) != after or not request.app.state.ready:
+            return
+
+
 @router.get("/api/session")
-def get_session(platform: PlatformDep, token: TokenDep, html: HtmlFlag = False) -> dict[str, Any]:
-    """The participant's current step, progress and page content (and their token, to them only)."""
-    state = current_state(platform, token, html=html)
-    platform.touch(token)  # the page polls this: a participant on a questionnaire is not idle
+async def get_session(
+    request: Request,
+    platform: PlatformDep,
+    token: TokenDep,
+    html: HtmlFlag = False,
+    after: Annotated[
+        int | None, Query(description="The step offset the page shows: with `wait`, answer once the session moves on.")
+    ] = None,
+    wait: Annotated[
+        float, Query(ge=0, le=LONG_POLL_MAX_S, description="Seconds to wait for the session to leave step `after`.")
+    ] = 0.0,
+) -> dict[str, Any]:
+    """The participant's current step, progress and page content (and their token, to them only).
+
+    With ``after`` and ``wait`` this is a long poll: during the scene phases the scene moves the session
+    on by itself, and the page learns of it at once instead of polling every second.
+    """
+    if after is not None and wait > 0:
+        await _wait_past(request, platform, token, after, wait)
+    state = await run_in_threadpool(current_state, platform, token, html=html)
+    await run_in_threadpool(platform.touch, token)  # a participant on a questionnaire is not idle
     return state
 
 

@@ -2,9 +2,12 @@
 
 Seat assignment is made in the database so that several app instances stay balanced: the lowest open seat of the
 study is taken first (an abandoned participant's seat is offered again), else a new seat `max + 1` is created.
-Two transactions can never hold the same seat: open seats are locked (`FOR UPDATE SKIP LOCKED` on PostgreSQL,
-`BEGIN IMMEDIATE` on SQLite), and a new seat index is guarded by the unique constraint `(study_id, seat_index)`,
-with a retry when another transaction got there first.
+Two transactions can never hold the same seat. On PostgreSQL a transaction-scoped advisory lock per study makes
+the assignments of every app instance take turns, in order of arrival (without it, concurrent arrivals all compute
+the same next seat and all but one retry: measured, 40 arrivals on two instances cost about six attempts each);
+on SQLite `BEGIN IMMEDIATE` does the same. Underneath, open seats are locked (`FOR UPDATE SKIP LOCKED`) and a new
+seat index is guarded by the unique constraint `(study_id, seat_index)`, with a retry, so a writer that bypasses the
+lock still cannot take a seat twice.
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ __all__ = [
 ]
 
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
+SEAT_LOCK_NAMESPACE = 0x10DA
+"""First key of the PostgreSQL advisory lock `(SEAT_LOCK_NAMESPACE, study_id)` held while a seat is assigned."""
 _MAX_ID_LENGTH = 64
 
 
@@ -210,6 +215,8 @@ def _claim_seat(
 ) -> Participant:
     query = select(Seat).where(Seat.study_id == study_id, Seat.status == "open").order_by(Seat.seat_index).limit(1)
     if session.get_bind().dialect.name == "postgresql":
+        # Released at commit or rollback; other studies' arrivals never wait for this one.
+        session.execute(select(func.pg_advisory_xact_lock(SEAT_LOCK_NAMESPACE, study_id)))
         query = query.with_for_update(skip_locked=True)  # another transaction's seat: take the next one
     seat = session.scalars(query).first()
     if seat is None:

@@ -18,11 +18,13 @@ import numpy as np
 import viser
 
 from server.platform import LiveSession, Platform
-from server.scene.clock import Clocks
+from server.scene.clock import Clocks, Job
 from server.scene.render import PREDICTION, REACHED, TaskScene, camera_moved, plane_point, top_down
 from study.definition import Layout
 from study.plan import Rollout
+from study.records import StepRecord
 from study.session import SessionError
+from study.teleop import TrialView
 
 log = logging.getLogger("ioda.scene")
 SCENE_PHASES = ("familiarisation", "prediction", "teleop")
@@ -239,22 +241,28 @@ class ParticipantScene:
         sink = self.platform.store.steps
         finished = threading.Event()
 
-        def tick() -> bool:
-            if self.stopped.is_set() or trial.done:
+        def command() -> np.ndarray | None:
+            if self.stopped.is_set():
                 finished.set()
-                return False
-            command = self.command()
-            record, view = trial.tick(command)
+                return None
+            return self.command()
+
+        def show(record: StepRecord, view: TrialView) -> None:
+            if view.done:
+                finished.set()
             sink.submit(record)
-            scene.move(view.position, command=float(command[self.platform_axis]), reached=view.subgoals_reached)
-            if view.newly_reached:
-                self.client.add_notification("Target reached!", "Now head for the goal.", auto_close_seconds=2.0)
-            if trial.done:
-                finished.set()
-            return not trial.done
+            value = float(record.user_action[self.platform_axis])
+            try:
+                scene.move(view.position, command=value, reached=view.subgoals_reached)
+                if view.newly_reached:
+                    self.client.add_notification("Target reached!", "Now head for the goal.", auto_close_seconds=2.0)
+            except RuntimeError:
+                # viser sets an asyncio.Event from this thread, which now and then races its event loop
+                # ("deque mutated during iteration"). The step is logged; the next frame redraws.
+                log.debug("scene %s: a frame was not drawn", self.client.client_id, exc_info=True)
 
         clock = self.clocks.at(definition.control_rate_hz)
-        clock.add(self.client.client_id, tick)
+        clock.add(self.client.client_id, Job(trial, command, show, hold=self.client.atomic, dropped=finished.set))
         while not finished.wait(0.5):
             if self.stopped.is_set():
                 clock.remove(self.client.client_id)

@@ -38,9 +38,13 @@ def decode(frame: bytes) -> list[dict[str, Any]]:
 
 
 class RawViserClient:
-    """Connects, answers the token request from localStorage, and records every message received."""
+    """Connects, answers the token request from localStorage, and records every message received.
 
-    def __init__(self, url: str, token: str | None, cookie: str | None = None) -> None:
+    With ``record=False`` (the load benchmark) frames after the token answer are read and dropped
+    undecoded, as cheaply as a client can: the benchmark's own CPU would otherwise crowd the server.
+    """
+
+    def __init__(self, url: str, token: str | None, cookie: str | None = None, *, record: bool = True) -> None:
         headers = {"Cookie": cookie} if cookie else None
         self.ws = connect(
             url,
@@ -50,6 +54,7 @@ class RawViserClient:
             open_timeout=10,
         )  # type: ignore[list-item]
         self.token = token
+        self.record = record
         self.messages: list[dict[str, Any]] = []
         self.lock = threading.Lock()
         self.closed = threading.Event()
@@ -59,8 +64,11 @@ class RawViserClient:
 
     def _recv(self) -> None:
         try:
+            answered = False
             for frame in self.ws:
                 assert isinstance(frame, bytes)
+                if answered and not self.record:
+                    continue
                 for message in decode(frame):
                     if message.get("type") == "LocalStorageGetItemRequestMessage":
                         self.send(
@@ -71,8 +79,10 @@ class RawViserClient:
                                 "request_uuid": message["request_uuid"],
                             }
                         )
-                    with self.lock:
-                        self.messages.append(message)
+                        answered = True
+                    if self.record:
+                        with self.lock:
+                            self.messages.append(message)
         except Exception:  # closed by either side
             pass
         finally:

@@ -8,6 +8,7 @@ one is told so and its scene stops before the new one starts, so one trial never
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import sys
 import threading
@@ -25,6 +26,7 @@ TOKEN_KEY = "ioda-token"
 NO_ACCESS = "This page shows a study only when opened from your personal study link."
 TAKEN_OVER = "**This session continues in another tab or window.** You can close this one."
 RESTARTING = "**The study server is restarting.** Keep this page open or reload in a minute: you will resume here."
+PAUSED_NOTE = "The study server is restarting. Keep this page open: you will continue where you left off."
 
 
 class SceneServer:
@@ -36,6 +38,8 @@ class SceneServer:
         self._by_participant: dict[int, ParticipantScene] = {}
         self._by_client: dict[int, ParticipantScene] = {}
         self.clocks = Clocks()
+        self._paused: str | None = None
+        """Set by :meth:`pause`: the message a connection gets instead of a scene."""
 
     def start(self) -> None:
         # The clock wakes 20 times a second; with the default 5 ms GIL switch interval a busy event
@@ -55,6 +59,23 @@ class SceneServer:
         if self.server is not None:
             self.server.stop()
 
+    def pause(self, message: str = RESTARTING) -> int:
+        """Stop every participant's scene, telling them the study pauses and resumes; how many were told.
+
+        For a graceful shutdown: their trials stop ticking (so every step is already with the writer), and a
+        connection arriving meanwhile gets the message instead of a scene. A restarted server resumes them.
+        """
+        self._paused = message
+        with self._lock:
+            scenes = list(self._by_client.values())
+        for scene in scenes:  # tell everyone first, then wait: one slow scene must not delay the others' notice
+            scene.stop(message, timeout=0.0)
+            with contextlib.suppress(Exception):  # a client already gone has nothing left to be told
+                scene.client.add_notification("The study pauses for a moment", PAUSED_NOTE, loading=True)
+        for scene in scenes:
+            scene.stop()
+        return len(scenes)
+
     def drop(self, participant_id: int, message: str) -> None:
         """Stop a participant's scene (withdrawn), telling them why."""
         with self._lock:
@@ -69,6 +90,9 @@ class SceneServer:
             return list(self._by_client.values())
 
     def _connect(self, client: viser.ClientHandle) -> None:
+        if self._paused is not None:
+            client.gui.add_markdown(self._paused)
+            return
         try:
             token = client.local_storage.get_item(TOKEN_KEY, timeout=10.0)
         except (RuntimeError, TimeoutError):

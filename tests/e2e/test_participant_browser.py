@@ -301,6 +301,8 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
     wait_panel(page, re.compile(r"^\s*1\s*$"), 15)
     shots(page, "teleop-countdown")
     wait_panel(page, TELEOP_TEXT)
+    settings = panel(page).locator('[data-testid="floating-panel-handle"] button:has(.tabler-icon-adjustments)')
+    assert settings.count() == 1 and settings.is_hidden(), "viser's settings button is there, hidden from participants"
     geo = canvas(page)
     pid = rows(server, db, select(Participant))[0].id
     windows: dict[str, tuple[float, float]] = {}

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import uvicorn
 
-from server.app import create_app
+from server.app import UVICORN_OPTIONS, create_app
 from server.bench_platform import wait_healthy
 from server.platform import Platform
 from server.settings import Settings
@@ -42,7 +42,8 @@ def live_server(database_url: str, studies: Sequence[str], admin_token: str) -> 
     http_port, viser_port = free_port(), free_port()
     settings = Settings(database_url=database_url, admin_token=admin_token, http_port=http_port, viser_port=viser_port)
     app = create_app(settings, list(studies))
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=http_port, log_level="warning"))
+    config = uvicorn.Config(app, host="127.0.0.1", port=http_port, log_level="warning", **UVICORN_OPTIONS)
+    server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     url = f"http://127.0.0.1:{http_port}"

@@ -30,6 +30,7 @@ ROUTES = [
     ("GET", "/admin/studies/{slug}"),
     ("GET", "/admin/studies/{slug}/participants"),
     ("GET", "/admin/sessions"),
+    ("GET", "/admin/status"),
     ("GET", "/admin/studies/{slug}/cells"),
     ("GET", "/admin/studies/{slug}/export"),
     ("DELETE", "/admin/participants/{participant_id}"),
@@ -311,3 +312,14 @@ def test_export_zip_holds_every_table_as_csv_and_parquet(client: TestClient, adm
     assert set(teleop["condition"]) == {"naive", "ioda", "always-project"} and teleop["block"].notna().all()
     assert manifest["study"]["sha256"] == load_study(archive.read("study.yaml").decode()).sha256
     assert manifest["study"]["slug"] == SLUG and manifest["software"]["pandas"] == pd.__version__
+
+
+def test_status_reports_the_writer_backlog(client: TestClient, admin_headers: dict[str, str]) -> None:
+    platform: Platform = client.app.state.platform
+    _run(platform, 1)
+    platform.writer.flush()
+    status = client.get("/admin/status", headers=admin_headers).json()
+    stats = platform.writer.stats()
+    assert status["ready"] is True and status["live_sessions"] == 1 and status["connected"] == 0
+    assert status["writer"]["written"] == stats.written == stats.submitted > 0
+    assert status["writer"]["pending"] == status["writer"]["rejected"] == 0 and status["writer"]["healthy"]

@@ -9,6 +9,8 @@ from __future__ import annotations
 import datetime as dt
 import json
 import re
+import threading
+import time
 from html.parser import HTMLParser
 from typing import Any
 
@@ -322,3 +324,34 @@ def test_static_assets_are_served(client: TestClient) -> None:
     assert css.status_code == 200 and "#0072B2" in css.text
     assert client.get("/static/participant.js").status_code == 200
     assert client.get("/static/nothing.js").status_code == 404
+
+
+def test_long_poll_answers_when_the_scene_moves_the_session_on(client: TestClient) -> None:
+    token = join(client)
+    state = advance_to(client, token, "familiarisation")
+    at = state["offset"]
+    platform = client.app.state.platform  # type: ignore[attr-defined]
+
+    start = time.monotonic()
+    assert client.get("/api/session", params={"after": at, "wait": 0.4}).json()["offset"] == at
+    assert time.monotonic() - start >= 0.35, "a long poll on the current step waits for the time given"
+
+    start = time.monotonic()
+    assert client.get("/api/session", params={"after": at - 1, "wait": 10}).json()["offset"] == at
+    assert time.monotonic() - start < 2, "a page behind the session is answered at once"
+
+    def scene_moves_on() -> None:
+        time.sleep(0.3)
+        with platform.live(token) as live:
+            live.session.finish_rollout()
+
+    mover = threading.Thread(target=scene_moves_on)
+    mover.start()
+    start = time.monotonic()
+    moved = client.get("/api/session", params={"after": at, "wait": 10}).json()
+    mover.join()
+    assert moved["offset"] == at + 1
+    assert time.monotonic() - start < 2, "the answer follows the change, not the time-out"
+
+    for bad in ({"after": at, "wait": 31}, {"after": at, "wait": -1}, {"after": "x", "wait": 1}):
+        assert client.get("/api/session", params=bad).status_code == 422

@@ -9,6 +9,7 @@ import pytest
 from pydantic import SecretStr
 
 from server.settings import DEFAULT_DATABASE_URL, DatabaseSettings, Settings, SettingsError
+from tests.cli import ioda, one_line_error
 
 GOOD_TOKEN = "k3Jf9-qPzX2vLw7N_aB4cD8e"
 
@@ -121,3 +122,8 @@ def test_invalid_values_name_the_variable(monkeypatch: pytest.MonkeyPatch, env: 
     monkeypatch.setenv(env, value)
     with pytest.raises(SettingsError, match=named):
         Settings()
+
+
+def test_serve_with_an_unreachable_database_says_so_in_one_line() -> None:
+    proc = ioda("serve", "--dev", env={"DATABASE_URL": "postgresql+psycopg://nobody@127.0.0.1:9/none"})
+    assert "cannot connect to the database" in one_line_error(proc)

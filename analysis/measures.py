@@ -1,0 +1,270 @@
+"""The study's measures, per teleop trial and per participant × condition, from the tidy tables.
+
+Per teleop trial (:func:`trial_measures`): task success recomputed from the logged positions (every
+subgoal reached, in any order, then the goal, with the task's tolerances), completion time, path
+length and the share of OOD steps.
+
+Per participant × condition (:func:`measures`), the unit of the within-subjects statistics:
+
+- ``success_rate``: share of the condition's completed teleop trials that succeeded;
+- ``completion_time_s``: mean time to success over the successful trials (undefined without one);
+- ``trial_time_s``: mean time to the trial's end, success or time limit;
+- ``path_length``: mean path length of the robot per trial (metres);
+- ``ood_fraction``: OOD steps over all teleop steps of the condition;
+- ``prediction_error``: mean over the condition's prediction trials of d(W(s), actual), the paper's
+  expectation alignment: W(s) is the participant's clicked prediction, actual where the robot was
+  ``steps_ahead`` steps later under the condition; d is L1 unless another metric is asked for;
+- ``likert_<item>``: the block questionnaire's Likert answers;
+- ``<tlx>_raw``: raw NASA-TLX, the unweighted mean of the six subscales (0-100, higher = more
+  workload; ``performance`` runs from perfect to failure as in the original), and each subscale as
+  ``<tlx>_<subscale>``.
+
+A trial that never ended (the participant left mid-trial) is counted in ``n_incomplete`` and left out.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from policies.envs.task import SPEC, TaskSpec
+from study.definition import TLX_SUBSCALES
+
+__all__ = [
+    "KEY",
+    "MEASURES",
+    "METRICS",
+    "Measure",
+    "distance",
+    "measure_columns",
+    "measures",
+    "prediction_errors",
+    "trial_measures",
+]
+
+KEY = ("participant_id", "condition")
+METRICS = ("l1", "l2", "linf")
+
+
+@dataclass(frozen=True)
+class Measure:
+    """What a column of the measures table means."""
+
+    label: str
+    unit: str
+    better: str
+    """``higher`` or ``lower``: which direction is the better outcome."""
+
+
+MEASURES: dict[str, Measure] = {
+    "success_rate": Measure("task success", "share of trials", "higher"),
+    "completion_time_s": Measure("completion time (successful trials)", "s", "lower"),
+    "trial_time_s": Measure("time to the trial's end", "s", "lower"),
+    "path_length": Measure("path length", "m", "lower"),
+    "ood_fraction": Measure("OOD steps", "share of steps", "lower"),
+    "prediction_error": Measure("prediction error d(W(s), actual)", "m", "lower"),
+}
+"""The task and alignment measures; questionnaire columns are added per study (see :func:`measure_columns`)."""
+
+
+def distance(dx: np.ndarray, dy: np.ndarray, metric: str = "l1") -> np.ndarray:
+    """d between two points on the plane from their differences per axis: ``l1``, ``l2`` or ``linf``."""
+    dx, dy = np.abs(np.asarray(dx, float)), np.abs(np.asarray(dy, float))
+    if metric == "l1":
+        return dx + dy
+    if metric == "l2":
+        return np.hypot(dx, dy)
+    if metric == "linf":
+        return np.maximum(dx, dy)
+    raise ValueError(f"unknown distance {metric!r}; expected one of {', '.join(METRICS)}")
+
+
+def _success_step(pos: np.ndarray, goal: np.ndarray, subgoals: np.ndarray, spec: TaskSpec) -> int | None:
+    """Index of the first position at the goal once every subgoal has been reached, else None."""
+    if len(pos) == 0:
+        return None
+    ready = 0
+    for sg in subgoals:
+        hits = np.flatnonzero(np.linalg.norm(pos - sg, axis=1) <= spec.subgoal_tolerance)
+        if len(hits) == 0:
+            return None
+        ready = max(ready, int(hits[0]))
+    near = np.linalg.norm(pos - goal, axis=1) <= spec.goal_tolerance
+    at_goal = np.flatnonzero(near & (np.arange(len(pos)) >= ready))
+    return int(at_goal[0]) if len(at_goal) else None
+
+
+TRIAL_COLUMNS = (
+    "participant_id",
+    "trial_id",
+    "condition",
+    "block",
+    "position",
+    "layout_index",
+    "outcome",
+    "complete",
+    "success",
+    "completion_time_s",
+    "trial_time_s",
+    "path_length",
+    "n_steps",
+    "n_ood",
+    "ood_fraction",
+)
+
+
+def trial_measures(tables: Mapping[str, pd.DataFrame], spec: TaskSpec = SPEC) -> pd.DataFrame:
+    """One row per teleop trial (columns :data:`TRIAL_COLUMNS`); ``position`` is the block's, from 1.
+
+    ``success`` is recomputed from the logged positions; ``outcome`` is what the platform logged
+    (``success``, ``timeout``, or empty for a trial that never ended).
+    """
+    trials = tables["trials"]
+    trials = trials[trials["kind"] == "teleop"]
+    steps = tables["steps"]
+    steps = steps[steps["trial_kind"] == "teleop"].sort_values(["trial_id", "t"])
+    by_trial = {tid: g for tid, g in steps.groupby("trial_id", sort=False)}
+    rows = []
+    for tr in trials.itertuples(index=False):
+        g = by_trial.get(tr.trial_id)
+        n = 0 if g is None else len(g)
+        row: dict[str, Any] = {
+            "participant_id": tr.participant_id,
+            "trial_id": tr.trial_id,
+            "condition": tr.condition,
+            "block": tr.block,
+            "position": None if pd.isna(tr.block) else int(tr.block) + 1,
+            "layout_index": tr.layout_index,
+            "outcome": tr.outcome,
+            "complete": not pd.isna(tr.outcome),
+            "n_steps": n,
+        }
+        if n:
+            state = g[["x", "y"]].to_numpy(float)
+            nxt = g[["next_x", "next_y"]].to_numpy(float)
+            subgoals = np.asarray(json.loads(tr.subgoals) if isinstance(tr.subgoals, str) else [], float).reshape(-1, 2)
+            hit = _success_step(nxt, np.array([tr.goal_x, tr.goal_y], float), subgoals, spec)
+            sim_time = g["sim_time"].to_numpy(float)
+            ood = g["ood"].fillna(False).to_numpy(bool)
+            row |= {
+                "success": hit is not None,
+                "completion_time_s": sim_time[hit] if hit is not None else np.nan,
+                "trial_time_s": sim_time[-1],
+                "path_length": float(np.linalg.norm(nxt - state, axis=1).sum()),
+                "n_ood": int(ood.sum()),
+                "ood_fraction": float(ood.mean()),
+            }
+        else:
+            row |= {"success": False, "completion_time_s": np.nan, "trial_time_s": np.nan}
+            row |= {"path_length": np.nan, "n_ood": 0, "ood_fraction": np.nan}
+        rows.append(row)
+    out = pd.DataFrame(rows, columns=list(TRIAL_COLUMNS))
+    for col in ("participant_id", "trial_id", "block", "position", "layout_index", "n_steps", "n_ood"):
+        out[col] = out[col].astype("Int64")
+    out["success"], out["complete"] = out["success"].astype(bool), out["complete"].astype(bool)
+    return out
+
+
+def prediction_errors(predictions: pd.DataFrame, metric: str = "l1") -> pd.Series:
+    """d(W(s), actual) of each prediction: the click against where the robot really was."""
+    return pd.Series(
+        distance(
+            predictions["clicked_x"] - predictions["true_x"], predictions["clicked_y"] - predictions["true_y"], metric
+        ),
+        index=predictions.index,
+        name="prediction_error",
+    )
+
+
+def _orders(participants: pd.DataFrame) -> dict[int, list[str]]:
+    out = {}
+    for pid, order in zip(participants["participant_id"], participants["condition_order"], strict=True):
+        if isinstance(order, str) and order:
+            out[int(pid)] = order.split(",")
+    return out
+
+
+def _questionnaire(answers: pd.DataFrame) -> pd.DataFrame:
+    """Block questionnaires as one row per participant × condition: Likert items and raw NASA-TLX."""
+    block = answers[(answers["questionnaire"] == "after_block") & answers["value_number"].notna()]
+    block = block[block["condition"].notna()]
+    if block.empty:
+        return pd.DataFrame(columns=list(KEY))
+    item, _, sub = block["item_id"].str.partition(".").T.values
+    is_tlx = pd.Series([s in TLX_SUBSCALES for s in sub], index=block.index)
+    columns = np.where(is_tlx, [f"{i}_{s}" for i, s in zip(item, sub, strict=True)], "likert_" + block["item_id"])
+    wide = (
+        block.assign(column=columns)
+        .pivot_table(index=list(KEY), columns="column", values="value_number", aggfunc="mean")
+        .reset_index()
+    )
+    wide.columns.name = None
+    for name in sorted({i for i, t in zip(item, is_tlx, strict=True) if t}):
+        subs = [f"{name}_{s}" for s in TLX_SUBSCALES]
+        # the raw TLX is the mean of all six subscales; a block missing one has no score
+        wide[f"{name}_raw"] = wide[subs].mean(axis=1, skipna=False) if set(subs) <= set(wide) else np.nan
+    return wide
+
+
+def measures(tables: Mapping[str, pd.DataFrame], metric: str = "l1", spec: TaskSpec = SPEC) -> pd.DataFrame:
+    """One row per participant × condition with data (see the module's docstring for the columns).
+
+    Rows are ordered by participant, then by the participant's condition order; ``position`` is the
+    condition's place in that order (1 = first block), ``status`` the participant's.
+    """
+    distance(np.zeros(1), np.zeros(1), metric)  # an unknown metric fails before any work
+    trials = trial_measures(tables, spec)
+    done = trials[trials["complete"]]
+    task = done.groupby(list(KEY)).agg(
+        n_trials=("trial_id", "size"),
+        n_success=("success", "sum"),
+        success_rate=("success", "mean"),
+        completion_time_s=("completion_time_s", "mean"),
+        trial_time_s=("trial_time_s", "mean"),
+        path_length=("path_length", "mean"),
+        n_steps=("n_steps", "sum"),
+        n_ood=("n_ood", "sum"),
+    )
+    task["ood_fraction"] = (task["n_ood"] / task["n_steps"].where(task["n_steps"] > 0)).astype(float)
+    task["n_incomplete"] = trials[~trials["complete"]].groupby(list(KEY)).size()
+    task = task.drop(columns=["n_steps", "n_ood"]).reset_index()
+    predictions = tables["predictions"]
+    predictions = predictions[predictions["condition"].notna()]
+    alignment = (
+        predictions.assign(prediction_error=prediction_errors(predictions, metric))
+        .groupby(list(KEY))
+        .agg(n_predictions=("prediction_id", "size"), prediction_error=("prediction_error", "mean"))
+        .reset_index()
+    )
+    out = task.merge(alignment, on=list(KEY), how="outer")
+    out = out.merge(_questionnaire(tables["answers"]), on=list(KEY), how="outer")
+    if out.empty:
+        return out.reindex(columns=measure_columns(out))
+    people = tables["participants"].set_index("participant_id")
+    orders = _orders(tables["participants"])
+    out["participant_id"] = out["participant_id"].astype(int)
+    out["position"] = [
+        orders[p].index(c) + 1 if c in orders.get(p, ()) else pd.NA
+        for p, c in zip(out["participant_id"], out["condition"], strict=True)
+    ]
+    out["status"] = out["participant_id"].map(people["status"]) if "status" in people else pd.NA
+    for col in ("n_trials", "n_success", "n_incomplete", "n_predictions"):
+        out[col] = out[col].fillna(0).astype(int)
+    out["position"] = out["position"].astype("Int64")
+    out = out.sort_values(["participant_id", "position", "condition"], na_position="last", ignore_index=True)
+    return out.reindex(columns=measure_columns(out))
+
+
+def measure_columns(frame: pd.DataFrame | Sequence[str]) -> list[str]:
+    """The measures table's columns in their order: keys and counts, task measures, alignment, questionnaires."""
+    have = list(frame.columns) if isinstance(frame, pd.DataFrame) else list(frame)
+    head = [*KEY, "position", "status", "n_trials", "n_success", "n_incomplete", "n_predictions", *MEASURES]
+    likert = sorted(c for c in have if c.startswith("likert_"))
+    tlx = sorted(c for c in have if c not in head and c not in likert and c not in ("status",))
+    raw = [c for c in tlx if c.endswith("_raw")]
+    return head + likert + raw + [c for c in tlx if c not in raw]

@@ -1,0 +1,72 @@
+"""The scene clock: one round steps every running trial; a failing or departed participant is dropped alone."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from policies.bundle import load_bundle
+from policies.partition import Partition
+from server.scene.clock import Clock, Job
+from study.teleop import TeleopTrial
+
+
+def _trial(i: int, seconds: float = 30.0) -> TeleopTrial:
+    bundle = load_bundle("return-first")
+    return TeleopTrial(
+        trial_id=i,
+        condition="ioda",
+        controller=bundle.controller("ioda"),
+        partition=Partition(("x",)),
+        variant="return-first",
+        start=(0.0, -0.8),
+        goal=(0.6, 0.8),
+        subgoals=[],
+        control_hz=50,
+        time_limit_s=seconds,
+    )
+
+
+def test_a_round_steps_everyone_and_drops_only_the_failing_or_departed() -> None:
+    clock = Clock(50)
+    shown: dict[int, list[int]] = {i: [] for i in range(4)}
+    gone = threading.Event()
+    trials = [_trial(i) for i in range(4)]
+
+    def command(i: int):  # type: ignore[no-untyped-def]
+        if i == 1:
+            raise RuntimeError("this participant's input handler is broken")
+        if i == 2 and gone.is_set():
+            return None  # the participant left
+        return np.zeros(2)
+
+    try:
+        for i, trial in enumerate(trials):
+            clock.add(i, Job(trial, lambda i=i: command(i), lambda record, view, i=i: shown[i].append(record.t)))
+        time.sleep(0.4)
+        gone.set()
+        time.sleep(0.4)
+    finally:
+        clock.stop()
+    assert shown[1] == [], "a job whose command raises is dropped"
+    assert len(shown[0]) >= 20 and len(shown[3]) >= 20, "the others kept their 50 Hz"
+    assert shown[0] == list(range(1, len(shown[0]) + 1)), "no step skipped or repeated"
+    assert 5 <= len(shown[2]) < len(shown[0]), "a departed participant is dropped, the rest go on"
+
+
+def test_a_finished_trial_leaves_the_clock_and_remove_waits_out_a_round() -> None:
+    clock = Clock(50)
+    short, long = _trial(0, seconds=0.2), _trial(1)
+    try:
+        clock.add(0, Job(short, lambda: np.zeros(2), lambda record, view: None))
+        clock.add(1, Job(long, lambda: np.zeros(2), lambda record, view: None))
+        time.sleep(0.5)
+        assert short.outcome == "timeout" and short.t == short.max_steps == 10
+        clock.remove(1)
+        t = long.t
+        time.sleep(0.1)
+        assert long.t == t, "no tick after remove() returned"
+    finally:
+        clock.stop()
