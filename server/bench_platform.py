@@ -11,22 +11,21 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-import os
-import subprocess
-import sys
+import secrets
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
 import numpy as np
-from sqlalchemy import create_engine, text
+from sqlalchemy import TextClause, bindparam, create_engine, text
 from websockets.sync.client import connect
 
 from server.scene.raw_client import RawViserClient
+from server.stack import ioda_serve, nginx_path, nginx_proxy
 
 LOAD_STUDY = Path(__file__).resolve().parents[1] / "frontend_assets" / "studies" / "load-test.yaml"
 
@@ -95,15 +94,21 @@ class HeadlessParticipant:
             self.http.close()
 
 
-def step_intervals(database_url: str, since: float) -> np.ndarray:
-    """Seconds between consecutive logged steps of every teleop trial started after ``since``."""
+_THEIRS = "JOIN participant p ON p.id = t.participant_id WHERE p.token IN :tokens AND t.kind = 'teleop'"
+"""The teleop trials of this run's participants: a reused database (``--db``) holds earlier runs too."""
+
+
+def _query(sql: str) -> TextClause:
+    return text(sql).bindparams(bindparam("tokens", expanding=True))
+
+
+def step_intervals(database_url: str, since: float, tokens: list[str]) -> np.ndarray:
+    """Seconds between consecutive logged steps of the participants' teleop trials, after ``since``."""
     engine = create_engine(database_url)
     with engine.connect() as conn:
         rows = conn.execute(
-            text(
-                "SELECT s.trial_id, s.at FROM step s JOIN trial t ON t.id = s.trial_id "
-                "WHERE t.kind = 'teleop' ORDER BY s.trial_id, s.t"
-            )
+            _query(f"SELECT s.trial_id, s.at FROM step s JOIN trial t ON t.id = s.trial_id {_THEIRS} ORDER BY 1, s.t"),
+            {"tokens": tokens},
         ).all()
     engine.dispose()
     gaps: list[float] = []
@@ -119,37 +124,38 @@ def step_intervals(database_url: str, since: float) -> np.ndarray:
     return np.array(gaps)
 
 
-def _wait_in_teleop(database_url: str, participants: int, timeout: float = 120.0) -> None:
+def _wait_in_teleop(database_url: str, tokens: list[str], timeout: float = 120.0) -> None:
     engine = create_engine(database_url)
-    query = text("SELECT count(DISTINCT participant_id) FROM trial WHERE kind = 'teleop' AND ended_at IS NULL")
+    query = _query(f"SELECT count(DISTINCT t.participant_id) FROM trial t {_THEIRS} AND t.ended_at IS NULL")
     deadline = time.monotonic() + timeout
     try:
         while time.monotonic() < deadline:
             with engine.connect() as conn:
-                if conn.execute(query).scalar_one() >= participants:
+                if conn.execute(query, {"tokens": tokens}).scalar_one() >= len(tokens):
                     return
             time.sleep(0.5)
-        raise RuntimeError(f"not all {participants} participants reached teleop within {timeout:.0f} s")
+        raise RuntimeError(f"not all {len(tokens)} participants reached teleop within {timeout:.0f} s")
     finally:
         engine.dispose()
 
 
 def run_level(base: str, database_url: str, participants: int, seconds: float) -> dict[str, float]:
     people = [HeadlessParticipant.join(base, "load-test") for _ in range(participants)]
+    tokens = [p.token for p in people]
     stop = threading.Event()
     threads = [threading.Thread(target=p.run, args=(stop,), daemon=True) for p in people]
     for t in threads:
         t.start()
     # The familiarisation rollout plays first (at 4x speed), and its end writes what was seen: measure
     # only once every participant is steering, so the window holds N participants in teleop throughout.
-    _wait_in_teleop(database_url, participants)
+    _wait_in_teleop(database_url, tokens)
     time.sleep(1.0)
     since = time.time()
     time.sleep(seconds)
     stop.set()
     for t in threads:
         t.join(10)
-    gaps = step_intervals(database_url, since) * 1000
+    gaps = step_intervals(database_url, since, tokens) * 1000
     return {
         "participants": participants,
         "steps": len(gaps),
@@ -159,63 +165,35 @@ def run_level(base: str, database_url: str, participants: int, seconds: float) -
     }
 
 
-def _free_port() -> int:
-    import socket
+def bench_platform(
+    levels: list[int], seconds: float, database_url: str | None = None, instances: int = 1
+) -> list[dict[str, float]]:
+    """Fresh server processes (and, by default, a fresh SQLite file) per level of concurrency.
 
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def bench_platform(levels: list[int], seconds: float, database_url: str | None = None) -> list[dict[str, float]]:
-    """One fresh server process (and, by default, SQLite file) per level of concurrency."""
+    With ``instances`` > 1 the platform runs as the compose stack does: that many ``ioda serve`` processes
+    on one database, behind nginx, sticky on the participant's token.
+    """
+    nginx = nginx_path()
+    if instances > 1 and nginx is None:
+        raise PlatformBenchError("several instances run behind nginx, which is not installed (apt-get install nginx)")
     results = []
     for n in levels:
-        with tempfile.TemporaryDirectory() as tmp:
+        with tempfile.TemporaryDirectory() as tmp, ExitStack() as running:
             url = database_url or f"sqlite:///{tmp}/bench.sqlite3"
-            http_port, viser_port = _free_port(), _free_port()
-            env = {
-                **os.environ,
-                "DATABASE_URL": url,
-                "IODA_HTTP_PORT": str(http_port),
-                "IODA_VISER_PORT": str(viser_port),
-            }
-            server = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "server.cli",
-                    "serve",
-                    "--dev",
-                    "--study",
-                    str(LOAD_STUDY),
-                    "--log-level",
-                    "warning",
-                ],
-                env=env,
-                stdout=subprocess.DEVNULL,
-                cwd=Path(__file__).resolve().parents[1],
-            )
-            base = f"http://127.0.0.1:{http_port}"
-            try:
-                wait_healthy(base, alive=lambda proc=server: proc.poll() is None)
-                results.append(run_level(base, url, n, seconds))
-            finally:
-                server.terminate()
-                server.wait(30)
+            token = secrets.token_urlsafe(24)
+            servers = [
+                running.enter_context(ioda_serve(url, [LOAD_STUDY], Path(tmp), f"app{i}", token, log_level="warning"))
+                for i in range(instances)
+            ]
+            for server in servers:
+                server.wait_ready()
+            base = servers[0].url
+            if instances > 1:
+                assert nginx is not None
+                base = running.enter_context(nginx_proxy([s.url.removeprefix("http://") for s in servers], nginx))
+            results.append({**run_level(base, url, n, seconds), "instances": instances})
     return results
 
 
-def wait_healthy(base: str, timeout: float = 90.0, alive: Callable[[], bool] = lambda: True) -> None:
-    """Until ``GET /healthz`` answers 200; ``alive`` false means the server died while starting."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if not alive():
-            raise RuntimeError("the server exited while starting")
-        try:
-            if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    raise RuntimeError(f"the server did not become healthy within {timeout:.0f} s")
+class PlatformBenchError(RuntimeError):
+    """The benchmark cannot run as asked."""

@@ -166,10 +166,13 @@ def cmd_simulate_study(args: argparse.Namespace) -> None:
 
 
 def cmd_bench_platform(args: argparse.Namespace) -> None:
-    from server.bench_platform import bench_platform
+    from server.bench_platform import PlatformBenchError, bench_platform
 
     levels = [int(n) for n in args.participants.split(",")]
-    results = bench_platform(levels, args.seconds, args.db)
+    try:
+        results = bench_platform(levels, args.seconds, args.db, args.instances)
+    except PlatformBenchError as exc:
+        raise CliError(str(exc)) from exc
     holding = [r["participants"] for r in results if r["interval_ms_p99"] <= args.p99_limit_ms]
     summary = {
         "levels": results,
@@ -291,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=20.0, help="teleop time measured per level")
     p.add_argument("--p99-limit-ms", type=float, default=60.0)
     p.add_argument("--db", help="SQLAlchemy URL to use instead of a fresh SQLite file per level")
+    p.add_argument(
+        "--instances", type=_positive, default=1, help="app processes on the one database, behind nginx (as in compose)"
+    )
 
     p = add("analyze", cmd_analyze, "Analyse a study: tidy tables, measures, statistics, figures and report.html.")
     p.add_argument("--study", required=True, help="the study's slug")

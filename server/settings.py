@@ -91,8 +91,9 @@ class WriterSettings(BaseModel):
 
     model_config = ConfigDict(use_attribute_docstrings=True, extra="forbid")
 
-    flush_interval_ms: int = Field(default=250, ge=10, le=10_000)
-    """Longest time a submitted step waits before it is written, in milliseconds."""
+    flush_interval_ms: int = Field(default=100, ge=10, le=10_000)
+    """Longest time a submitted step waits before it is written, in milliseconds. Smaller batches more
+    often keep the 20 Hz loop steadier than larger ones (each write holds the GIL for its rows)."""
 
     batch_size: int = Field(default=500, ge=1, le=100_000)
     """A batch is written as soon as this many steps are waiting."""

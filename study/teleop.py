@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Literal
 
 import numpy as np
@@ -16,7 +17,7 @@ import numpy as np
 from policies.controllers import Controller, Decision, decide_each
 from policies.envs import GoalNav2DVec
 from policies.partition import Partition
-from study.records import StepRecord
+from study.records import StepRecord, utcnow
 
 Outcome = Literal["success", "timeout"]
 
@@ -77,7 +78,13 @@ class TeleopTrial:
         return tick_all([self], [user_command])[0]
 
     def _finish_step(
-        self, u: np.ndarray, state: np.ndarray, before: np.ndarray, decision: Decision, executed: np.ndarray
+        self,
+        u: np.ndarray,
+        state: np.ndarray,
+        before: np.ndarray,
+        decision: Decision,
+        executed: np.ndarray,
+        at: datetime,
     ) -> tuple[StepRecord, TrialView]:
         """After the env step: outcome, the step's record and what the renderer shows."""
         self.obs = self.env.obs()
@@ -103,6 +110,7 @@ class TeleopTrial:
             ood_score=float(decision.score[0]),
             imagined_state=None if imagined is None else imagined.tolist(),
             next_state=self.obs[0].astype(float).tolist(),
+            at=at,
         )
         reached = self.env.reached[0]
         view = TrialView(
@@ -116,14 +124,18 @@ class TeleopTrial:
         return record, view
 
 
-def tick_all(trials: Sequence[TeleopTrial], commands: Sequence[Sequence[float]]) -> list[tuple[StepRecord, TrialView]]:
+def tick_all(
+    trials: Sequence[TeleopTrial], commands: Sequence[Sequence[float]], at: datetime | None = None
+) -> list[tuple[StepRecord, TrialView]]:
     """One control step of every trial, each with its participant's command; the same as one tick each.
 
     A served study ticks all its running trials on one clock: the policy, the detector and the env
-    each run once for all of them rather than once per participant (see ``decide_each``).
+    each run once for all of them rather than once per participant (see ``decide_each``). ``at`` is the
+    step's time, the moment the commands were read (default: now), the same for every trial of the round.
     """
     if any(t.done for t in trials):
         raise RuntimeError("tick on a finished trial")
+    at = at or utcnow()
     us = [np.clip(np.asarray(c, float), -1.0, 1.0) for c in commands]
     states = [t.obs[0].astype(float) for t in trials]
     befores = [t.env.reached[0].copy() for t in trials]
@@ -141,6 +153,6 @@ def tick_all(trials: Sequence[TeleopTrial], commands: Sequence[Sequence[float]])
         joined.step(np.stack([executed[i] for i in rows]))
         joined.split(envs)
     return [
-        t._finish_step(u, s, b, d, e)
+        t._finish_step(u, s, b, d, e, at)
         for t, u, s, b, d, e in zip(trials, us, states, befores, decisions, executed, strict=True)
     ]

@@ -126,7 +126,8 @@
   // a participant needs, and a way to lose the view. viser offers no option to hide it.
   function hideViewerSettings(doc) {
     const style = doc.createElement("style");
-    style.textContent = '[data-testid="floating-panel-handle"] button:has(.tabler-icon-adjustments) { display: none !important; }';
+    // (No :has() here: it makes every DOM change of the panel re-match the selector.)
+    style.textContent = '[data-testid="floating-panel-handle"] .mantine-ActionIcon-root { display: none !important; }';
     doc.head.appendChild(style);
   }
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from study.records import StepRecord
+from study.records import StepRecord, utcnow
 from study.teleop import TeleopTrial, TrialView, tick_all
 
 log = logging.getLogger("ioda.scene")
@@ -86,6 +86,7 @@ class Clock:
 
     def _round(self, jobs: list[tuple[int, Job]]) -> None:
         due: list[tuple[int, Job, np.ndarray]] = []
+        at = utcnow()  # the round's time: every participant's command is read now, and their step taken
         for key, job in jobs:
             command = None if job.trial.done else _call(key, job.command)
             if command is None or command is _FAILED:
@@ -95,7 +96,7 @@ class Clock:
         if not due:
             return
         try:
-            steps = tick_all([job.trial for _, job, _ in due], [command for _, _, command in due])
+            steps = tick_all([job.trial for _, job, _ in due], [command for _, _, command in due], at)
         except Exception:  # a bug in one trial's state: find it, and keep everyone else's going
             log.exception("a round of %d trials failed; ticking them one by one", len(due))
             steps = [_call(key, partial(job.trial.tick, command)) for key, job, command in due]

@@ -67,6 +67,10 @@ class TaskScene:
         *,
         trail: bool = True,
     ) -> None:
+        # Participants started together would redraw (and start new trail chunks) in the same clock
+        # rounds: offset by client, every round carries an even share of the trail messages.
+        self._phase = client.client_id % TRAIL_EVERY
+        self._chunk_offset = (client.client_id * 7) % TRAIL_CHUNK
         scene = client.scene
         self.client = client
         lo, hi = SPEC.low, SPEC.high
@@ -135,15 +139,15 @@ class TaskScene:
                     handle.color = REACHED if done else SUBGOAL
             # The trail follows every TRAIL_EVERY frames: it trails the robot by at most ~0.1 s, and a
             # frame then carries one small message (the robot's position) instead of two.
-            if self.trail_on and len(self.path) >= 2 and len(self.path) % TRAIL_EVERY == 0:
+            if self.trail_on and len(self.path) >= 2 and (len(self.path) + self._phase) % TRAIL_EVERY == 0:
                 self._draw_trail()
 
     def _draw_trail(self) -> None:
         # The trail grows in chunks of TRAIL_CHUNK segments, one node each: a frame resends only the
-        # newest chunk, so a 30 s trial costs the same per frame at its end as at its start.
-        n_seg = len(self.path) - 1
-        chunk = (n_seg - 1) // TRAIL_CHUNK
-        first = chunk * TRAIL_CHUNK
+        # newest chunk, so a 30 s trial costs the same per frame at its end as at its start. A chunk
+        # starts TRAIL_EVERY - 1 segments early: the last ones of the previous chunk may not have
+        # been drawn before it was left, and the overlap closes that gap.
+        chunk, first = trail_chunk(len(self.path) - 1, self._chunk_offset)
         pts = np.array(self.path[first:])
         segments = np.stack([pts[:-1], pts[1:]], axis=1)
         segments = np.concatenate([segments, np.full((len(segments), 2, 1), 0.03)], axis=2)
@@ -165,6 +169,12 @@ class TaskScene:
         seg = np.stack([pts[:-1], pts[1:]], axis=1)
         seg = np.concatenate([seg, np.full((len(seg), 2, 1), 0.035)], axis=2)
         self.client.scene.add_line_segments(f"/task/{name}", seg, colors=color, thickness=4.0, thickness_units="screen")
+
+
+def trail_chunk(n_segments: int, offset: int) -> tuple[int, int]:
+    """The trail chunk the newest segment belongs to, and the first path point that chunk draws."""
+    chunk = (n_segments - 1 + offset) // TRAIL_CHUNK
+    return chunk, max(0, chunk * TRAIL_CHUNK - offset - (TRAIL_EVERY - 1))
 
 
 def plane_point(origin: Sequence[float], direction: Sequence[float]) -> tuple[float, float] | None:

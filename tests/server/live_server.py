@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -11,15 +10,9 @@ from dataclasses import dataclass
 import uvicorn
 
 from server.app import UVICORN_OPTIONS, create_app
-from server.bench_platform import wait_healthy
 from server.platform import Platform
 from server.settings import Settings
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from server.stack import free_port, wait_healthy
 
 
 @dataclass
@@ -51,5 +44,6 @@ def live_server(database_url: str, studies: Sequence[str], admin_token: str) -> 
     try:
         yield LiveServer(url, settings, app)
     finally:
+        app.state.ready = False  # as `ioda serve` does on SIGTERM: open long polls answer now
         server.should_exit = True
         thread.join(30)

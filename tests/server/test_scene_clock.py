@@ -1,4 +1,5 @@
-"""The scene clock: one round steps every running trial; a failing or departed participant is dropped alone."""
+"""The scene clock (one round steps every running trial; a failing or departed participant is dropped alone) and
+the trail chunks it redraws."""
 
 from __future__ import annotations
 
@@ -6,10 +7,12 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from policies.bundle import load_bundle
 from policies.partition import Partition
 from server.scene.clock import Clock, Job
+from server.scene.render import TRAIL_CHUNK, TRAIL_EVERY, trail_chunk
 from study.teleop import TeleopTrial
 
 
@@ -70,3 +73,20 @@ def test_a_finished_trial_leaves_the_clock_and_remove_waits_out_a_round() -> Non
         assert long.t == t, "no tick after remove() returned"
     finally:
         clock.stop()
+
+
+@pytest.mark.parametrize("client_id", range(6))
+def test_the_trail_chunks_leave_no_gap_whatever_the_stagger(client_id: int) -> None:
+    """Replays TaskScene's trail updates: the last drawing of every chunk, together, covers every segment."""
+    phase, offset = client_id % TRAIL_EVERY, (client_id * 7) % TRAIL_CHUNK
+    last_drawn: dict[int, tuple[int, int]] = {}  # chunk -> (first point, last point) as last sent
+    for n_points in range(2, 300):
+        if (n_points + phase) % TRAIL_EVERY == 0:
+            chunk, first = trail_chunk(n_points - 1, offset)
+            last_drawn[chunk] = (first, n_points - 1)
+    covered = set()
+    for first, last in last_drawn.values():
+        covered |= set(range(first + 1, last + 1))  # segment s joins point s - 1 to point s
+    final = max(last for _, last in last_drawn.values())
+    assert covered == set(range(1, final + 1))
+    assert max(last - first for first, last in last_drawn.values()) <= TRAIL_CHUNK + TRAIL_EVERY - 1

@@ -77,7 +77,7 @@ def test_defaults() -> None:
     assert (settings.host, settings.http_port, settings.viser_port) == ("127.0.0.1", 8000, 8080)
     assert settings.public_url == "http://127.0.0.1:8000"
     assert settings.dev is False
-    assert settings.writer.flush_interval_ms == 250
+    assert settings.writer.flush_interval_ms == 100
 
 
 def test_environment_names(monkeypatch: pytest.MonkeyPatch) -> None:
