@@ -199,14 +199,15 @@ class Platform:
             return self._live.setdefault(pid, LiveSession(session, token))
 
     def offset(self, token: str) -> int | None:
-        """The participant's current step offset, or None once the session is no longer live.
+        """The step offset of a session loaded here, or None (not loaded, or no longer live).
 
-        Lock-free: the long poll reads it ten times a second per waiting page, and an int read is atomic.
+        Memory only, never the database: the long poll calls it on the event loop, ten times a second
+        per waiting page, and reads the offset without the participant's lock (an int read is atomic).
         """
-        try:
-            return self._entry(token).session.offset
-        except PlatformError:
-            return None
+        with self._lock:
+            pid = self._tokens.get(token)
+            entry = self._live.get(pid) if pid is not None else None
+        return None if entry is None else entry.session.offset
 
     def set_command(self, token: str, value: float, *, axis: str | None = None) -> None:
         """The participant's control input (slider, keyboard); the running trial reads it at its next tick."""

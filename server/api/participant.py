@@ -220,9 +220,11 @@ within this, at the cost of a dict look-up per waiting page."""
 
 
 async def _wait_past(request: Request, platform: Platform, token: str, after: int, seconds: float) -> None:
-    """Until the session has left step offset ``after`` (or ended), ``seconds`` have passed, or the server stops."""
-    # The first look may load the session from the database: off the event loop.
-    if await run_in_threadpool(platform.offset, token) != after:
+    """Until the session has left step offset ``after`` (or ended), ``seconds`` have passed, or the server stops.
+
+    A session not loaded here answers at once: the state read then loads it, and the next poll waits.
+    """
+    if platform.offset(token) != after:
         return
     deadline = asyncio.get_running_loop().time() + seconds
     while asyncio.get_running_loop().time() < deadline:

@@ -248,9 +248,9 @@ class ParticipantScene:
             return self.command()
 
         def show(record: StepRecord, view: TrialView) -> None:
+            sink.submit(record)  # first: the last step is queued before the scene thread hears the trial ended
             if view.done:
                 finished.set()
-            sink.submit(record)
             value = float(record.user_action[self.platform_axis])
             try:
                 scene.move(view.position, command=value, reached=view.subgoals_reached)
