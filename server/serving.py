@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import gc
 import logging
 import signal
 import socket
@@ -39,6 +40,9 @@ KEEP_ALIVE_S = 65
 """Idle keep-alive connections stay open this long (uvicorn's default is 5 s): longer than the proxy keeps them
 (60 s, deploy/nginx), or nginx may send a request on a connection the app is closing, and retry it on another
 instance, which then loads the participant a second time."""
+GC_THRESHOLDS = (20_000, 20, 50)
+"""Python's are (700, 10, 10). At 50 participants in teleop that meant young-object collections in 85% of the
+control loop's rounds (2.3 ms a round) and full ones every ~13 s (30-100 ms each, every robot halted)."""
 
 
 async def pause_participants(app: FastAPI) -> int:
@@ -76,6 +80,10 @@ class GracefulServer(uvicorn.Server):
         super().__init__(config)
         self.app = app
 
+    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+        await super().startup(sockets)
+        settle_memory()
+
     async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
         for server in self.servers:  # no new arrivals while the others are being paused; uvicorn closes again, a no-op
             server.close()
@@ -84,6 +92,17 @@ class GracefulServer(uvicorn.Server):
         except Exception:  # a failed pause must not stop the shutdown that flushes the writer
             log.exception("shutdown: pausing the participants failed")
         await super().shutdown(sockets)
+
+
+def settle_memory() -> None:
+    """Once started: what start-up loaded (torch, the policies, viser; ~500k objects) lives as long as the process.
+
+    Frozen out of the collector's sight, a full collection no longer walks it (~0.4 s at 50 participants, a
+    pause of every participant's robot), and young objects are collected less often (see ``GC_THRESHOLDS``).
+    """
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(*GC_THRESHOLDS)
 
 
 def _absorb(signum: int, _frame: FrameType | None) -> None:

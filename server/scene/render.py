@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import viser
+from viser import _messages  # for place(); viser is pinned (requirements.lock) and a test checks the equivalence
 
 from policies.envs import SPEC
 
@@ -24,7 +25,7 @@ TRAIL = (86, 180, 233)
 ARROW = (230, 159, 0)
 PREDICTION = (204, 121, 167)
 CAMERA_HEIGHT = 5.2
-TRAIL_CHUNK = 20
+TRAIL_CHUNK = 60  # long: a new chunk is a new node (~0.5 ms in viser); resending 60 segments costs as little as 20
 TRAIL_EVERY = 2
 CAMERA_FOV = 0.9  # radians; the arena [-2, 2]^2 fills the view at 1280x720
 
@@ -127,7 +128,7 @@ class TaskScene:
         self.path.append((x, y))
         # Only what changed is sent: at 20 Hz for dozens of participants, every message counts.
         with self.client.atomic():
-            self.robot.position = (x, y, 0.06)
+            place(self.robot, (x, y, 0.06))
             if command is not None and command != self._command:
                 self._command = command
                 self.arrow.points = np.array([[[0.0, 0.0, 0.0], [0.45 * command, 0.0, 0.0]]])
@@ -169,6 +170,22 @@ class TaskScene:
         seg = np.stack([pts[:-1], pts[1:]], axis=1)
         seg = np.concatenate([seg, np.full((len(seg), 2, 1), 0.035)], axis=2)
         self.client.scene.add_line_segments(f"/task/{name}", seg, colors=color, thickness=4.0, thickness_units="screen")
+
+
+def place(handle: viser.SceneNodeHandle, position: tuple[float, float, float]) -> None:
+    """``handle.position = position``, the same state and the same message, at a tenth of the cost.
+
+    viser's setter compares old and new with ``np.allclose`` (an ``errstate`` context and a dozen
+    array operations, ~80 us): at 50 participants x 20 Hz that was a fifth of the control loop's time.
+    """
+    impl = handle._impl
+    if impl.removed:
+        raise RuntimeError(f"Cannot assign to 'position' on a removed {type(handle).__name__}.")
+    current = impl.position
+    if current[0] == position[0] and current[1] == position[1] and current[2] == position[2]:
+        return
+    current[:] = position
+    impl.api._queue_scene_message(_messages.SetPositionMessage(impl.name, position))
 
 
 def trail_chunk(n_segments: int, offset: int) -> tuple[int, int]:

@@ -44,4 +44,3 @@ def ioda_serve(
 def nginx_proxy(upstreams: Sequence[str]) -> AbstractContextManager[str]:
     """nginx in front of ``upstreams``, or skip if nginx is not installed."""
     return stack.nginx_proxy(upstreams, tool("nginx"))
-

@@ -8,11 +8,13 @@ import time
 
 import numpy as np
 import pytest
+import viser
 
 from policies.bundle import load_bundle
 from policies.partition import Partition
 from server.scene.clock import Clock, Job
-from server.scene.render import TRAIL_CHUNK, TRAIL_EVERY, trail_chunk
+from server.scene.render import TRAIL_CHUNK, TRAIL_EVERY, place, trail_chunk
+from server.stack import free_port
 from study.teleop import TeleopTrial
 
 
@@ -90,3 +92,26 @@ def test_the_trail_chunks_leave_no_gap_whatever_the_stagger(client_id: int) -> N
     final = max(last for _, last in last_drawn.values())
     assert covered == set(range(1, final + 1))
     assert max(last - first for first, last in last_drawn.values()) <= TRAIL_CHUNK + TRAIL_EVERY - 1
+
+
+def test_place_leaves_the_same_state_and_sends_the_same_message_as_viser_setter() -> None:
+    """``place`` skips viser's setter (for speed) through viser internals: this fails if a viser upgrade moves them."""
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        a = server.scene.add_icosphere("/a", radius=0.1, position=(0.0, 0.0, 0.0))
+        b = server.scene.add_icosphere("/b", radius=0.1, position=(0.0, 0.0, 0.0))
+        sent: dict[str, list[object]] = {"/a": [], "/b": []}
+        api = a._impl.api
+        original = api._queue_scene_message
+        api._queue_scene_message = lambda m: (sent[m.name].append(m), original(m))  # type: ignore[method-assign]
+        for xyz in [(0.5, -0.25, 0.06), (0.5, -0.25, 0.06), (1.0, 2.0, 0.06)]:
+            a.position = xyz
+            place(b, xyz)
+            assert np.array_equal(a.position, b.position)
+        assert [(type(m), m.position) for m in sent["/a"]] == [(type(m), m.position) for m in sent["/b"]]
+        assert len(sent["/b"]) == 2, "an unchanged position is not sent again"
+        b.remove()
+        with pytest.raises(RuntimeError, match="removed"):
+            place(b, (0.0, 0.0, 0.0))
+    finally:
+        server.stop()
