@@ -161,6 +161,7 @@ def run_level(base: str, database_url: str, participants: int, seconds: float) -
         "steps": len(gaps),
         "interval_ms_p50": float(np.median(gaps)) if len(gaps) else float("nan"),
         "interval_ms_p99": float(np.percentile(gaps, 99)) if len(gaps) else float("nan"),
+        "interval_ms_max": float(gaps.max()) if len(gaps) else float("nan"),
         "steps_per_s": len(gaps) / seconds,
     }
 

@@ -185,7 +185,8 @@ def cmd_bench_platform(args: argparse.Namespace) -> None:
     for r in results:
         print(
             f"{r['participants']:>4} participants: step interval p50 {r['interval_ms_p50']:.1f} ms, "
-            f"p99 {r['interval_ms_p99']:.1f} ms, {r['steps_per_s']:.0f} steps/s logged"
+            f"p99 {r['interval_ms_p99']:.1f} ms, max {r['interval_ms_max']:.0f} ms, "
+            f"{r['steps_per_s']:.0f} steps/s logged"
         )
     print(f"largest level holding p99 <= {args.p99_limit_ms} ms: {summary['max_participants_holding']}")
 

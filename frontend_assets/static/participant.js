@@ -67,7 +67,21 @@
     storeToken(state); // the scene reads it from localStorage when it connects
     frame.addEventListener("load", () => watchKeys(frame.contentWindow));
     const ws = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/scene/ws";
-    frame.src = "/scene/?websocket=" + encodeURIComponent(ws);
+    frame.src = "/scene/?websocket=" + encodeURIComponent(ws) + (softwareRenderer() ? "&fixedDpr=0.5" : "");
+  }
+
+  // Without a GPU (software WebGL) a frame of the scene at full resolution takes ~60 ms, which a participant
+  // feels as lag on every key press; at half resolution ~35 ms. With a GPU the scene keeps full resolution.
+  function softwareRenderer() {
+    try {
+      const gl = document.createElement("canvas").getContext("webgl2") || document.createElement("canvas").getContext("webgl");
+      if (!gl) return false;
+      const info = gl.getExtension("WEBGL_debug_renderer_info");
+      const renderer = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER) || "");
+      const lose = gl.getExtension("WEBGL_lose_context");
+      if (lose) lose.loseContext();
+      return /swiftshader|llvmpipe|softpipe|software/i.test(renderer);
+    } catch (_) { return false; }
   }
 
   // Teleop keys J / L go to /scene/control; viser's own camera keys are swallowed so the view stays put.
@@ -119,6 +133,7 @@
       win.addEventListener("blur", release);
       guardCamera(win);
       hideViewerSettings(win.document);
+      hideRendererNotice(win.document);
     } catch (_) { /* not same-origin: the scene's own controls still work */ }
   }
 
@@ -129,6 +144,21 @@
     // (No :has() here: it makes every DOM change of the panel re-match the selector.)
     style.textContent = '[data-testid="floating-panel-handle"] .mantine-ActionIcon-root { display: none !important; }';
     doc.head.appendChild(style);
+  }
+
+  // On a software renderer viser tells the participant to check their browser settings: nothing they can or
+  // should do (the page has already lowered the resolution), so that one notice is hidden.
+  function hideRendererNotice(doc) {
+    const observer = new MutationObserver(() => {
+      for (const title of doc.querySelectorAll(".mantine-Notification-title")) {
+        if (title.textContent.includes("Software WebGL")) {
+          title.closest(".mantine-Notification-root").style.display = "none";
+          observer.disconnect();
+        }
+      }
+    });
+    observer.observe(doc.body || doc.documentElement, { childList: true, subtree: true });
+    setTimeout(() => observer.disconnect(), 20000); // it shows at start-up or not at all
   }
 
   // viser's camera has no lock: drags, wheel and right-clicks that start on the 3-D canvas never

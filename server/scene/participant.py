@@ -198,10 +198,11 @@ class ParticipantScene:
         click = self.clicked
         with self.live.lock:
             result = self.live.session.submit_prediction(click, advance=False)
-        scene.mark("clicked", click, PREDICTION, "your guess")
+        # The guess's label above its mark, the outcome's below: a good guess lands on the outcome.
+        scene.mark("clicked", click, PREDICTION, "your guess", label_dy=0.12)
         if result.show:
             scene.path_line("outcome", result.path, REACHED)
-            scene.mark("actual", result.path[-1], REACHED, "where it went")
+            scene.mark("actual", result.path[-1], REACHED, "where it went", label_dy=-0.12)
             self.status.content = f"**{progress}**\n\nHere is where the robot actually went. Press **Next**."
         else:
             self.status.content = f"**{progress}**\n\nThanks! Press **Next**."

@@ -160,10 +160,13 @@ class TaskScene:
         else:
             self.trail.points = segments
 
-    def mark(self, name: str, xy: Sequence[float], color: tuple[int, int, int], label: str) -> None:
+    def mark(
+        self, name: str, xy: Sequence[float], color: tuple[int, int, int], label: str, label_dy: float = 0.0
+    ) -> None:
+        """A small disc with a label; ``label_dy`` moves the label up or down (two marks close together)."""
         with self.client.atomic():
             _disc(self.client.scene, f"/task/{name}", xy, 0.05, color)
-            self.client.scene.add_label(f"/task/{name}/label", label, position=(0.0, 0.0, 0.05))
+            self.client.scene.add_label(f"/task/{name}/label", label, position=(0.0, label_dy, 0.05))
 
     def path_line(self, name: str, path: np.ndarray, color: tuple[int, int, int]) -> None:
         pts = np.asarray(path, float)

@@ -94,7 +94,9 @@ SCENE_JS = """
       region = [Math.round(whole.x - 60), Math.round(whole.y - 50), 120, 100];
       const base = this.robot(region);
       const until = performance.now() + timeoutMs;
-      const step = (ts) => {
+      // The check runs after every animation frame's callbacks (a task queued from the frame): the
+      // scene's own render of that frame has run by then, whichever callback was registered first.
+      const check = (ts) => {
         const p = this.robot(region);
         if (p && base && Math.abs(p.x - base.x) >= threshold) {
           this.result = { frameAt: performance.timeOrigin + ts, seenAt: performance.timeOrigin + performance.now(),
@@ -104,12 +106,20 @@ SCENE_JS = """
         if (performance.now() > until) { this.result = { timeout: true }; return; }
         requestAnimationFrame(step);
       };
+      const step = (ts) => setTimeout(() => check(ts), 0);
       requestAnimationFrame(step);
       return base;
     },
   };
 })();
 """
+
+
+RENDERER_JS = """() => {
+  const gl = document.createElement("canvas").getContext("webgl2");
+  const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+  return gl ? String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER)) : "none";
+}"""
 
 
 # -- helpers --------------------------------------------------------------------------------------
@@ -303,6 +313,8 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
     wait_panel(page, TELEOP_TEXT)
     settings = panel(page).locator('[data-testid="floating-panel-handle"] button:has(.tabler-icon-adjustments)')
     assert settings.count() == 1 and settings.is_hidden(), "viser's settings button is there, hidden from participants"
+    notice = panel(page).get_by_text("Software WebGL rendering detected")
+    assert notice.count() == 0 or notice.first.is_hidden(), "viser's software-renderer notice is hidden"
     geo = canvas(page)
     pid = rows(server, db, select(Participant))[0].id
     windows: dict[str, tuple[float, float]] = {}
@@ -506,6 +518,8 @@ def measure_latency(page, server: LiveServer, db: Session, pid: int, until: floa
     report = {
         "what": "key down (page) -> robot's x changed on the scene canvas (pixels read in the browser)",
         "study": E2E_STUDY.name,
+        "renderer": frame.evaluate(RENDERER_JS),
+        "scene_pixel_ratio": frame.evaluate("() => { const c = __e2e.canvas(); return c.width / c.clientWidth; }"),
         "presses": len(presses),
         "moved": len(screen_ms),
         "missed": misses,
@@ -521,7 +535,8 @@ def measure_latency(page, server: LiveServer, db: Session, pid: int, until: floa
     print(
         f"\nlatency key→screen: median {s['median_ms']} ms, p95 {s['p95_ms']} ms (n={s['n']}, missed {misses}); "
         f"key→frame start: median {f['median_ms']} ms, p95 {f['p95_ms']} ms; "
-        f"key→logged step: median {d['median_ms']} ms, p95 {d['p95_ms']} ms (n={d['n']})"
+        f"key→logged step: median {d['median_ms']} ms, p95 {d['p95_ms']} ms (n={d['n']}); "
+        f"renderer {report['renderer']!r} at pixel ratio {report['scene_pixel_ratio']:.2f}"
     )
     return report
 
