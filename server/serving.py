@@ -41,8 +41,9 @@ KEEP_ALIVE_S = 65
 (60 s, deploy/nginx), or nginx may send a request on a connection the app is closing, and retry it on another
 instance, which then loads the participant a second time."""
 GC_THRESHOLDS = (20_000, 20, 50)
-"""Python's are (700, 10, 10). At 50 participants in teleop that meant young-object collections in 85% of the
-control loop's rounds (2.3 ms a round) and full ones every ~13 s (30-100 ms each, every robot halted)."""
+"""Python's are (700, 10, 10). At 50 participants in teleop, even with start-up frozen, that meant young-object
+collections in 85% of the control loop's rounds (2.3 ms a round) and full ones every ~10 s (30-90 ms each, every
+robot halted for that long)."""
 
 
 async def pause_participants(app: FastAPI) -> int:

@@ -72,6 +72,7 @@
 
   // Without a GPU (software WebGL) a frame of the scene at full resolution takes ~60 ms, which a participant
   // feels as lag on every key press; at half resolution ~35 ms. With a GPU the scene keeps full resolution.
+  // (fixedDpr is absolute: half a pixel per CSS pixel, so the same frame cost on any display.)
   function softwareRenderer() {
     try {
       const gl = document.createElement("canvas").getContext("webgl2") || document.createElement("canvas").getContext("webgl");

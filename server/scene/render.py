@@ -176,10 +176,10 @@ class TaskScene:
 
 
 def place(handle: viser.SceneNodeHandle, position: tuple[float, float, float]) -> None:
-    """``handle.position = position``, the same state and the same message, at a tenth of the cost.
+    """``handle.position = position``, the same state and the same message, for 12 us instead of 55 us.
 
-    viser's setter compares old and new with ``np.allclose`` (an ``errstate`` context and a dozen
-    array operations, ~80 us): at 50 participants x 20 Hz that was a fifth of the control loop's time.
+    viser's setter compares old and new with ``np.allclose`` (an ``errstate`` context and a dozen array
+    operations): at 50 participants x 20 Hz that was a fifth of the control loop's time.
     """
     impl = handle._impl
     if impl.removed:

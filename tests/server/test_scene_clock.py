@@ -1,5 +1,5 @@
-"""The scene clock (one round steps every running trial; a failing or departed participant is dropped alone) and
-the trail chunks it redraws."""
+"""The scene clock (one round steps every running trial; a failing or departed participant is dropped alone), the
+trail chunks it redraws, and the robot's fast position update."""
 
 from __future__ import annotations
 
