@@ -115,6 +115,7 @@ SCENE_JS = """
 """
 
 
+SOFTWARE_GL = re.compile("swiftshader|llvmpipe|softpipe|software", re.IGNORECASE)
 RENDERER_JS = """() => {
   const gl = document.createElement("canvas").getContext("webgl2");
   const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
@@ -314,7 +315,10 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
     settings = panel(page).locator('[data-testid="floating-panel-handle"] button:has(.tabler-icon-adjustments)')
     assert settings.count() == 1 and settings.is_hidden(), "viser's settings button is there, hidden from participants"
     notice = panel(page).get_by_text("Software WebGL rendering detected")
-    assert notice.count() == 0 or notice.first.is_hidden(), "viser's software-renderer notice is hidden"
+    if SOFTWARE_GL.search(scene_frame(page).evaluate(RENDERER_JS)):  # viser shows the notice, the page hides it
+        assert notice.count() == 1 and notice.is_hidden(), "viser's software-renderer notice is hidden"
+    else:
+        assert notice.count() == 0
     geo = canvas(page)
     pid = rows(server, db, select(Participant))[0].id
     windows: dict[str, tuple[float, float]] = {}
