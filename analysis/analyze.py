@@ -22,29 +22,27 @@ Example (a notebook):
 from __future__ import annotations
 
 import datetime as dt
-import json
-import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
-from sqlalchemy import Engine
+from sqlalchemy import URL, Engine
 from sqlalchemy.exc import DBAPIError
 
 from analysis import figures, stats
 from analysis.database import DatabaseError, find_study, open_database, read_snapshot, redact
 from analysis.files import versions, write_tables
+from analysis.json_values import write_json
 from analysis.measures import MEASURES, METRICS, measures, trial_measures
 from analysis.mixed import logistic_mixed_model, mixed_model
 from analysis.tables import tables
 from analysis.within import within_subjects
 from study.definition import StudyDefinition, StudyDefinitionError, load_study
 
-__all__ = ["Analysis", "AnalysisError", "analyze", "provenance", "run_statistics", "summarise", "to_json"]
+__all__ = ["Analysis", "AnalysisError", "analyze", "provenance", "run_statistics", "summarise"]
 
 TESTED = ("success_rate", "completion_time_s", "trial_time_s", "path_length", "ood_fraction", "prediction_error")
 """Measures that get the within-subjects tests, besides the questionnaires' Likert items and raw TLX."""
@@ -75,27 +73,6 @@ class Analysis:
     report: Path | None = None
     problems: list[str] = field(default_factory=list)
     seconds: float = 0.0
-
-
-def to_json(value: Any) -> Any:
-    """Plain JSON values: numpy scalars as Python numbers, NaN, infinities and pandas' NA as null."""
-    if isinstance(value, Mapping):
-        return {str(k): to_json(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [to_json(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if value is pd.NA or value is pd.NaT:
-        return None
-    return value
-
-
-def _write_json(path: Path, value: Any) -> None:
-    path.write_text(json.dumps(to_json(value), indent=2, allow_nan=False) + "\n")
 
 
 # -- summaries and statistics --------------------------------------------------------------------------
@@ -171,10 +148,10 @@ def run_statistics(measures: pd.DataFrame, trials: pd.DataFrame, conditions: Seq
 
 # -- provenance ----------------------------------------------------------------------------------
 def provenance(
-    url: str, study: Mapping[str, Any], definition: StudyDefinition | None, rows: Mapping[str, int]
+    url: str | URL, study: Mapping[str, Any], definition: StudyDefinition | None, rows: Mapping[str, int]
 ) -> dict[str, Any]:
     """Where the numbers come from: database (password masked), time, software, study and artefact hashes."""
-    from policies.artefacts import ArtefactError, Manifest
+    from policies.artefacts import ARTEFACTS_DIR, MANIFEST_NAME, ArtefactError, Manifest
 
     artefacts: dict[str, Any] = {}
     if definition is not None:
@@ -186,7 +163,7 @@ def provenance(
                 artefacts[kind] = {"file": entry.get("file"), "sha256": entry.get("sha256")}
         except ArtefactError as exc:
             artefacts["error"] = str(exc)
-        artefacts = {"variant": variant, "manifest": str(Manifest().path), **artefacts}
+        artefacts = {"variant": variant, "manifest": str(ARTEFACTS_DIR / MANIFEST_NAME), **artefacts}
         artefacts["note"] = (
             "hashes of this checkout's shipped artefacts; the database does not record which artefacts the server ran"
         )
@@ -268,14 +245,14 @@ def analyze(db: str | Engine, slug: str, out: Path, *, metric: str = "l1") -> An
     counts = write_tables(frames, out / "tables")
     (out / "study.yaml").write_text(study["definition_yaml"])
     trials = trial_measures(frames)
-    table = measures(frames, metric)
+    table = measures(frames, metric, trials=trials)
     problems += _problems(frames, table, conditions, slug)
     trials.to_csv(out / "trial_measures.csv", index=False)
     table.to_csv(out / "measures.csv", index=False)
     summary = summarise(table, trials, conditions, metric)
-    _write_json(out / "measures.json", summary)
+    write_json(out / "measures.json", summary)
     results = run_statistics(table, trials, conditions)
-    _write_json(out / "stats.json", results)
+    write_json(out / "stats.json", results)
 
     drawn = {
         "trajectories": figures.trajectories(frames, trials, conditions),
@@ -294,7 +271,7 @@ def analyze(db: str | Engine, slug: str, out: Path, *, metric: str = "l1") -> An
         measures=table,
         summary=summary,
         stats=results,
-        provenance=provenance(redact(engine.url), study, definition, counts),
+        provenance=provenance(engine.url, study, definition, counts),
         figures=paths,
         problems=problems,
     )

@@ -6,14 +6,12 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from analysis.figures import TRAJECTORY_COLOURS, draw_layout, draw_workspace, layout_legend
+from analysis.json_values import write_json
 from policies.bundle import Bundle, load_bundle
 from policies.envs import SPEC
 from policies.layouts import Layouts, figure1_layouts
@@ -88,14 +86,5 @@ def figure1(out: Path, episodes: int = 100, seed: int = 0, shown: int = 6) -> di
         "user": "x-position controller, no noise",
         "layouts": "figure1_layouts: one subgoal 0.2-0.4 beyond the side of the workspace",
     }
-    (out / "figure1.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
+    write_json(out / "figure1.json", summary)
     return summary
-
-
-def json_safe(value: Any) -> Any:
-    """NaN (say, the time to complete of a condition that never succeeds) becomes null: valid JSON."""
-    if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from policies.envs.task import SPEC, TaskSpec
+from policies.envs.task import SPEC, TaskSpec, reached
 from study.definition import TLX_SUBSCALES
 
 __all__ = [
@@ -90,11 +90,11 @@ def _success_step(pos: np.ndarray, goal: np.ndarray, subgoals: np.ndarray, spec:
         return None
     ready = 0
     for sg in subgoals:
-        hits = np.flatnonzero(np.linalg.norm(pos - sg, axis=1) <= spec.subgoal_tolerance)
+        hits = np.flatnonzero(reached(pos, sg, spec.subgoal_tolerance))
         if len(hits) == 0:
             return None
         ready = max(ready, int(hits[0]))
-    near = np.linalg.norm(pos - goal, axis=1) <= spec.goal_tolerance
+    near = reached(pos, goal, spec.goal_tolerance)
     at_goal = np.flatnonzero(near & (np.arange(len(pos)) >= ready))
     return int(at_goal[0]) if len(at_goal) else None
 
@@ -211,14 +211,21 @@ def _questionnaire(answers: pd.DataFrame) -> pd.DataFrame:
     return wide
 
 
-def measures(tables: Mapping[str, pd.DataFrame], metric: str = "l1", spec: TaskSpec = SPEC) -> pd.DataFrame:
+def measures(
+    tables: Mapping[str, pd.DataFrame],
+    metric: str = "l1",
+    spec: TaskSpec = SPEC,
+    trials: pd.DataFrame | None = None,
+) -> pd.DataFrame:
     """One row per participant × condition with data (see the module's docstring for the columns).
 
     Rows are ordered by participant, then by the participant's condition order; ``position`` is the
-    condition's place in that order (1 = first block), ``status`` the participant's.
+    condition's place in that order (1 = first block), ``status`` the participant's. ``trials``, if the
+    caller has them already, are :func:`trial_measures` of the same tables.
     """
     distance(np.zeros(1), np.zeros(1), metric)  # an unknown metric fails before any work
-    trials = trial_measures(tables, spec)
+    if trials is None:
+        trials = trial_measures(tables, spec)
     done = trials[trials["complete"]]
     task = done.groupby(list(KEY)).agg(
         n_trials=("trial_id", "size"),

@@ -32,9 +32,9 @@ class _Parser(argparse.ArgumentParser):
 
 def _emit(result: dict[str, Any], as_json: bool) -> None:
     if as_json:
-        from analysis.figure1 import json_safe
+        from analysis.json_values import to_json
 
-        print(json.dumps(json_safe(result), indent=2))
+        print(json.dumps(to_json(result), indent=2))
     else:
         for key, value in result.items():
             print(f"{key:>28}: {value:.4g}" if isinstance(value, float) else f"{key:>28}: {value}")
@@ -101,7 +101,7 @@ def cmd_bench(args: argparse.Namespace) -> None:
 
 
 def cmd_serve(args: argparse.Namespace) -> None:
-    from server.app import UVICORN_OPTIONS, create_app
+    from server.app import create_app
     from server.db.engine import make_engine
     from server.headless import DEMO_STUDY, study_source
     from server.serving import serve
@@ -124,7 +124,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
         print(f"dev mode, generated admin token: {settings.admin_token.get_secret_value()}")
     sys.stdout.flush()
     # SIGTERM pauses the participants and flushes every step first (server/serving.py), then exits 0.
-    serve(app, settings.host, settings.http_port, log_level=args.log_level, **UVICORN_OPTIONS)
+    serve(app, settings.host, settings.http_port, log_level=args.log_level)
 
 
 def cmd_migrate(args: argparse.Namespace) -> None:
@@ -193,13 +193,9 @@ def cmd_bench_platform(args: argparse.Namespace) -> None:
 
 def cmd_analyze(args: argparse.Namespace) -> None:
     from analysis.analyze import AnalysisError, analyze
+    from server.settings import DatabaseSettings
 
-    if args.db:
-        url = args.db
-    else:
-        from server.settings import Settings
-
-        url = Settings(dev=True).database_url
+    url = args.db or DatabaseSettings().database_url  # no admin token needed to read
     out = Path(args.out)
     try:
         result = analyze(url, args.study, out, metric=args.metric)
@@ -213,10 +209,7 @@ def cmd_analyze(args: argparse.Namespace) -> None:
         "report": str(result.report),
         "seconds": round(result.seconds, 2),
     }
-    if args.json:
-        _emit(summary | {"problems": result.problems}, True)
-    else:
-        _emit(summary, False)
+    _emit(summary | ({"problems": result.problems} if args.json else {}), args.json)
     if result.problems:  # what could be computed is written; the rest is one line and exit code 2
         raise CliError(f"{'; '.join(result.problems)} (the rest is in {out})")
 

@@ -18,7 +18,7 @@ import json
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Mapping
 from typing import IO, Any
 
 import pandas as pd
@@ -30,7 +30,7 @@ from analysis.tables import COLUMNS, STATE, TABLES, Plans
 from policies.partition import AXES
 from server.db.models import Study
 
-__all__ = ["COLUMNS", "TABLES", "Plans", "export_study", "snapshot", "step_chunks", "tables", "write_zip"]
+__all__ = ["COLUMNS", "TABLES", "Plans", "export_study", "snapshot", "tables", "write_zip"]
 
 
 def snapshot(session: Session) -> None:
@@ -41,13 +41,6 @@ def snapshot(session: Session) -> None:
     """
     if session.get_bind().dialect.name == "postgresql":
         session.connection(execution_options={"isolation_level": "REPEATABLE READ"})
-
-
-def step_chunks(
-    session: Session, study_id: int, trials: Mapping[int, Mapping[str, Any]], chunk_size: int = 20_000
-) -> Iterator[pd.DataFrame]:
-    """The ``steps`` table in chunks (see :func:`analysis.tables.step_chunks`), read through ``session``."""
-    return tidy.step_chunks(session.connection(), study_id, trials, chunk_size)
 
 
 def tables(session: Session, study_id: int) -> dict[str, pd.DataFrame]:

@@ -175,11 +175,16 @@ class Platform:
         with entry.lock:
             yield entry
 
+    def _loaded(self, token: str) -> LiveSession | None:
+        """The participant's session if it is loaded here: memory only, never the database."""
+        with self._lock:
+            pid = self._tokens.get(token)
+            return self._live.get(pid) if pid is not None else None
+
     def _entry(self, token: str) -> LiveSession:
-        with self._lock:  # the hot path (a command per key press) never touches the database
-            known = self._tokens.get(token)
-            if known is not None and known in self._live:
-                return self._live[known]
+        known = self._loaded(token)  # the hot path (a command per key press) never touches the database
+        if known is not None:
+            return known
         with self.sessions() as s:
             row = self.participant_row(s, token)
             pid, slug = row.id, row.study.slug
@@ -204,9 +209,7 @@ class Platform:
         Memory only, never the database: the long poll calls it on the event loop, ten times a second
         per waiting page, and reads the offset without the participant's lock (an int read is atomic).
         """
-        with self._lock:
-            pid = self._tokens.get(token)
-            entry = self._live.get(pid) if pid is not None else None
+        entry = self._loaded(token)
         return None if entry is None else entry.session.offset
 
     def set_command(self, token: str, value: float, *, axis: str | None = None) -> None:

@@ -29,6 +29,8 @@ from typing import Any
 import uvicorn
 from fastapi import FastAPI
 
+from server.app import UVICORN_OPTIONS
+
 log = logging.getLogger("ioda.server")
 NOTICE_GRACE_S = 0.5
 """Time for the pause notice to travel viser → the app's proxy → the browser before the sockets close."""
@@ -120,7 +122,7 @@ def log_config(log_level: str) -> dict[str, Any]:
     return config
 
 
-def serve(app: FastAPI, host: str, port: int, *, log_level: str = "info", **options: Any) -> None:
+def serve(app: FastAPI, host: str, port: int, *, log_level: str = "info") -> None:
     """Run ``app`` until SIGINT or SIGTERM; returns normally after a graceful SIGTERM."""
     config = uvicorn.Config(
         app,
@@ -129,7 +131,8 @@ def serve(app: FastAPI, host: str, port: int, *, log_level: str = "info", **opti
         log_level=log_level,
         log_config=log_config(log_level),
         timeout_graceful_shutdown=CONNECTIONS_TIMEOUT_S,
-        **{"timeout_keep_alive": KEEP_ALIVE_S, **options},
+        timeout_keep_alive=KEEP_ALIVE_S,
+        **UVICORN_OPTIONS,
     )
     previous = signal.signal(signal.SIGTERM, _absorb)
     try:

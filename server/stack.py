@@ -132,8 +132,13 @@ def _renderer() -> ModuleType:
     return module
 
 
+def which(name: str) -> str | None:
+    """A system tool's path, also in the sbin folders a non-root PATH leaves out (Debian's nginx)."""
+    return shutil.which(name) or shutil.which(name, path="/usr/sbin:/usr/bin")
+
+
 def nginx_path() -> str | None:
-    return shutil.which("nginx") or shutil.which("nginx", path="/usr/sbin:/usr/bin")
+    return which("nginx")
 
 
 @contextmanager
@@ -154,10 +159,11 @@ def nginx_proxy(upstreams: Sequence[str], nginx: str) -> Iterator[str]:
         )
     base = f"http://127.0.0.1:{port}"
     try:
-        wait_healthy(base, 20, alive=lambda: proc.poll() is None)
+        try:
+            wait_healthy(base, 20, alive=lambda: proc.poll() is None)
+        except RuntimeError as exc:  # only nginx's own start: errors of the caller's block stay theirs
+            raise RuntimeError(f"nginx: {exc}: {log.read_text()[-3000:]}") from None
         yield base
-    except RuntimeError as exc:
-        raise RuntimeError(f"nginx: {exc}: {log.read_text()[-3000:]}") from None
     finally:
         proc.terminate()  # SIGTERM: nginx's fast shutdown
         proc.wait(10)

@@ -36,7 +36,7 @@ EXIT_USAGE = 2
 # Values end up inside nginx directives: anything that could close one (`;`, braces, quotes, whitespace) is refused
 # rather than escaped, so a typo in .env fails here with its name instead of as an nginx syntax error.
 _UPSTREAM = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9][A-Za-z0-9.-]*):\d{1,5}$")
-_LISTEN = re.compile(r"^((\[[0-9A-Fa-f:.]+\]|[0-9.]+|[A-Za-z0-9.-]+):)?\d{1,5}$")
+_LISTEN = re.compile(r"^((\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):)?\d{1,5}$")
 _SERVER_NAME = re.compile(r"^[A-Za-z0-9*._~-]+$")
 _PATH = re.compile(r"^[^\s;{}'\"$#]+$")
 _PLACEHOLDER = re.compile(r"\$\{([A-Z_]+)\}")

@@ -224,14 +224,10 @@ async def _wait_past(request: Request, platform: Platform, token: str, after: in
 
     A session not loaded here answers at once: the state read then loads it, and the next poll waits.
     """
-    if platform.offset(token) != after:
-        return
     deadline = asyncio.get_running_loop().time() + seconds
-    while asyncio.get_running_loop().time() < deadline:
+    # A stopping server (SIGTERM) answers at once rather than holding its shutdown for the poll.
+    while platform.offset(token) == after and request.app.state.ready and asyncio.get_running_loop().time() < deadline:
         await asyncio.sleep(LONG_POLL_CHECK_S)
-        # A stopping server (SIGTERM) answers at once rather than holding its shutdown for the poll.
-        if platform.offset(token) != after or not request.app.state.ready:
-            return
 
 
 @router.get("/api/session")
@@ -254,8 +250,12 @@ async def get_session(
     """
     if after is not None and wait > 0:
         await _wait_past(request, platform, token, after, wait)
-    state = await run_in_threadpool(current_state, platform, token, html=html)
-    await run_in_threadpool(platform.touch, token)  # a participant on a questionnaire is not idle
+    return await run_in_threadpool(_read_and_touch, platform, token, html)
+
+
+def _read_and_touch(platform: Platform, token: str, html: bool) -> dict[str, Any]:
+    state = current_state(platform, token, html=html)
+    platform.touch(token)  # a participant on a questionnaire is not idle
     return state
 
 

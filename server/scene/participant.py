@@ -13,6 +13,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from functools import cached_property
 
 import numpy as np
 import viser
@@ -123,7 +124,7 @@ class ParticipantScene:
             return out
         return self.live.command.copy()
 
-    @property
+    @cached_property  # read every frame of a teleop trial; a study's axes never change
     def platform_axis(self) -> int:
         return ("x", "y").index(self.live.session.task.partition.user_axes[0])
 

@@ -9,7 +9,6 @@ skips, saying so.
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Sequence
 from contextlib import AbstractContextManager
 from pathlib import Path
@@ -28,7 +27,7 @@ __all__ = ["DEPLOY_STUDY", "REPO", "Instance", "ioda_serve", "nginx_proxy", "too
 
 def tool(name: str, installed_by: str = "scripts/test.sh installs it (Debian package, as root)") -> str:
     """The path of a system tool, or skip the test with the reason."""
-    found = shutil.which(name) or shutil.which(name, path="/usr/sbin:/usr/bin")
+    found = stack.which(name)
     if found is None:
         pytest.skip(f"{name} is not installed: {installed_by}")
     return found

@@ -32,7 +32,7 @@ def test_http_config_is_valid_and_sticky(tmp_path: Path) -> None:
     text = site.read_text()
     assert "hash $ioda_participant consistent;" in text and "$cookie_ioda_token" in text
     assert text.count("proxy_set_header Upgrade $http_upgrade;") == 1  # once, for every location
-    assert "location = /scene/ws" in text and "location = /scene/control" in text
+    assert "location ~ ^/scene/(ws|control)$" in text
     assert "ssl_certificate" not in text
 
 
