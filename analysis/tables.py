@@ -67,7 +67,7 @@ _SCHEMA: dict[str, dict[str, str]] = {
     "trials": _spec(
         "trial_id:int participant_id plan_index trial_number kind:str condition block:int layout_index episode"
         " start_x:float start_y goal_x goal_y subgoals:str n_steps:int last_step outcome:str started_at:time"
-        " ended_at duration_s:float"
+        " ended_at duration_s:float steering_s"
     ),
     "steps": _spec(
         "participant_id:int trial_id trial_kind:str plan_index:int trial_number block layout_index condition:str"
@@ -236,6 +236,8 @@ def _trials(
             | {"start_x": sx, "start_y": sy, "goal_x": gx, "goal_y": gy}
             | {"subgoals": json.dumps(layout["subgoals"]) if "subgoals" in layout else None}
             | {"duration_s": (ended - t.started_at).total_seconds() if ended else None}
+            # the time steered, without the countdown and the outcome's pause (databases before 0002: absent)
+            | {"steering_s": t._mapping.get("steering_s")}
         )
     return _rows("trials", rows), placement
 

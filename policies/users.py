@@ -23,7 +23,20 @@ class UserConfig:
     """Gaussian tremor added to the command, in action units."""
     lag_steps: int = 0
     """Reaction lag: the user acts on what they saw this many ticks ago."""
+    keys: bool = False
+    """Bang-bang keys, as a person on a keyboard steers: full left, nothing or full right on each axis."""
+    dead_band: float = 0.05
+    """With ``keys``: no key is pressed while the remaining distance is within this (metres)."""
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.lag_steps < 0 or self.dead_band < 0 or self.tremor_std < 0:
+            raise ValueError("a user's lag, dead band and tremor cannot be negative")
+
+    @staticmethod
+    def lag_for(reaction_ms: float, control_hz: float) -> int:
+        """A reaction time in milliseconds as whole control ticks (300 ms at 20 Hz: 6 ticks)."""
+        return max(0, round(reaction_ms * control_hz / 1000.0))
 
 
 def current_targets(pos: np.ndarray, goal: np.ndarray, subgoals: np.ndarray, reached: np.ndarray) -> np.ndarray:
@@ -37,7 +50,11 @@ def current_targets(pos: np.ndarray, goal: np.ndarray, subgoals: np.ndarray, rea
 
 
 class ScriptedUser:
-    """Position controller on the user's axes, with optional tremor and reaction lag (seeded)."""
+    """Position controller on the user's axes, with optional tremor, reaction lag and bang-bang keys (seeded).
+
+    With ``keys`` the user presses a key while the target is farther than the dead band and releases it
+    inside, acting on what they saw ``lag_steps`` ago: a lagging user overshoots, as people do.
+    """
 
     def __init__(self, config: UserConfig = UserConfig(), spec: TaskSpec = SPEC) -> None:
         self.config = config
@@ -52,6 +69,9 @@ class ScriptedUser:
         """A full (n, 2) action; the partition keeps only the user's axes."""
         self._seen.append((pos.copy(), current_targets(pos, goal, subgoals, reached)))
         seen_pos, target = self._seen[0]  # the oldest kept view: lag_steps ticks ago once the queue fills
+        if self.config.keys:
+            error = target - seen_pos
+            return np.where(np.abs(error) > self.config.dead_band, np.sign(error), 0.0)
         u = self.config.gain * (target - seen_pos) / self.spec.max_step
         if self.config.tremor_std > 0:
             u = u + self.rng.normal(0.0, self.config.tremor_std, size=u.shape)

@@ -78,7 +78,7 @@ class StudyTask:
         steps: int,
     ) -> Outcome:
         """The true outcome of a prediction trial: ``steps`` ticks of u∘a from ``start``."""
-        env = GoalNav2DVec(self.bundle.variant)  # type: ignore[arg-type]
+        env = GoalNav2DVec(self.bundle.variant, max_steps=None)  # type: ignore[arg-type]
         obs = env.reset(np.array([start], float), np.array([goal], float), novel=True)
         path = [env.pos[0].copy()]
         for _ in range(steps):

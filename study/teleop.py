@@ -15,7 +15,7 @@ from typing import Literal
 import numpy as np
 
 from policies.controllers import Controller, Decision, decide_each
-from policies.envs import GoalNav2DVec
+from policies.envs import SPEC, GoalNav2DVec, TaskSpec
 from policies.partition import Partition
 from study.records import StepRecord, utcnow
 
@@ -48,6 +48,7 @@ class TeleopTrial:
         subgoals: Sequence[Sequence[float]],
         control_hz: float,
         time_limit_s: float,
+        spec: TaskSpec = SPEC,
     ) -> None:
         self.trial_id = trial_id
         self.condition = condition
@@ -55,7 +56,8 @@ class TeleopTrial:
         self.partition = partition
         self.control_hz = control_hz
         self.max_steps = max(1, round(time_limit_s * control_hz))
-        self.env = GoalNav2DVec(variant)  # type: ignore[arg-type]
+        # The trial's length is the study's (time limit x control rate), never the training episode's.
+        self.env = GoalNav2DVec(variant, spec, max_steps=None)  # type: ignore[arg-type]
         subs = np.asarray(subgoals, float).reshape(1, -1, 2)
         self.obs = self.env.reset(np.array([start], float), np.array([goal], float), subs, novel=True)
         self.t = 0
@@ -141,9 +143,9 @@ def tick_all(
     befores = [t.env.reached[0].copy() for t in trials]
     decisions = decide_each([t.controller for t in trials], np.stack(states))
     executed = [t.partition.combine(u, d.action[0]) for t, u, d in zip(trials, us, decisions, strict=True)]
-    groups: dict[tuple[str, bool], list[int]] = {}
+    groups: dict[tuple[object, ...], list[int]] = {}
     for i, t in enumerate(trials):
-        groups.setdefault((t.env.variant, t.env.novel), []).append(i)
+        groups.setdefault((t.env.variant, t.env.spec, t.env.max_steps, t.env.novel), []).append(i)
     for rows in groups.values():
         envs = [trials[i].env for i in rows]
         if len(envs) == 1:

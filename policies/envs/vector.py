@@ -30,14 +30,24 @@ class StepResult:
     """Which episodes were still running *before* this step (their action was applied)."""
 
 
-class GoalNav2DVec:
-    """Vectorised GoalNav2D: ``n`` episodes, one numpy array per quantity."""
+_SPEC_LIMIT = -1
+"""``max_steps`` default: the training episode's limit, ``spec.max_episode_steps``."""
 
-    def __init__(self, variant: Variant, spec: TaskSpec = SPEC) -> None:
+
+class GoalNav2DVec:
+    """Vectorised GoalNav2D: ``n`` episodes, one numpy array per quantity.
+
+    ``max_steps`` truncates an episode: by default the training episode's limit (training, evaluation,
+    rollouts of D, Figure 1). ``None`` never truncates: a study trial is as long as the study says, and the
+    trial itself ends it (a 30 s trial at 20 Hz is 600 steps, three training episodes).
+    """
+
+    def __init__(self, variant: Variant, spec: TaskSpec = SPEC, *, max_steps: int | None = _SPEC_LIMIT) -> None:
         if variant not in task.VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(task.VARIANTS)}")
         self.variant = variant
         self.spec = spec
+        self.max_steps = spec.max_episode_steps if max_steps == _SPEC_LIMIT else max_steps
 
     def reset(
         self,
@@ -73,11 +83,11 @@ class GoalNav2DVec:
         Subgoal slots are padded with absent (NaN, already reached) ones; :meth:`split` writes back.
         """
         first = envs[0]
-        if any(e.variant != first.variant or e.spec != first.spec or e.novel != first.novel for e in envs):
-            raise ValueError("only envs of one variant, spec and novelty can step together")
+        if any(_kind(e) != _kind(first) for e in envs):
+            raise ValueError("only envs of one variant, spec, step limit and novelty can step together")
         k = max(e.subgoals.shape[1] for e in envs)
         n = sum(e.n for e in envs)
-        out = cls(first.variant, first.spec)
+        out = cls(first.variant, first.spec, max_steps=first.max_steps)
         for name, pad in _PADDED.items():
             like = getattr(first, name)
             joined = np.full((n, k, *like.shape[2:]), pad, dtype=like.dtype)
@@ -121,8 +131,16 @@ class GoalNav2DVec:
         exit_ends = left & active if (self.variant == "exit-penalty" and not self.novel) else np.zeros_like(at_goal)
         terminated = at_goal | exit_ends
         self.t += active
-        truncated = active & ~terminated & (self.t >= self.spec.max_episode_steps)
+        if self.max_steps is None:
+            truncated = np.zeros_like(terminated)
+        else:
+            truncated = active & ~terminated & (self.t >= self.max_steps)
         self.at_goal |= at_goal
         self.success |= at_goal & self.reached.all(axis=1)
         self.done |= terminated | truncated
         return StepResult(self.obs(), np.where(active, r, 0.0), terminated, truncated, active)
+
+
+def _kind(env: GoalNav2DVec) -> tuple[object, ...]:
+    """What envs stepping together must share."""
+    return env.variant, env.spec, env.max_steps, env.novel

@@ -60,7 +60,7 @@ NAMING_CONVENTION = {
 
 SeatStatus = Literal["open", "taken", "completed"]
 ParticipantStatus = Literal["active", "completed", "abandoned", "withdrawn"]
-TrialKind = Literal["familiarisation", "prediction", "teleop"]
+TrialKind = Literal["familiarisation", "prediction", "practice", "teleop"]
 
 # SQLite only auto-increments an INTEGER PRIMARY KEY; PostgreSQL gets a 64-bit key for the high-volume tables.
 BigIntPK = BigInteger().with_variant(Integer(), "sqlite")
@@ -197,6 +197,8 @@ class Trial(Base):
     outcome: Mapped[str | None] = mapped_column(String(32))
     # Highest step t written so far (kept by the RecordWriter); a resumed teleop trial continues after it.
     last_step: Mapped[int | None] = mapped_column(Integer)
+    # Teleop and practice: seconds steered (steps / control rate), without the countdown or the outcome's pause.
+    steering_s: Mapped[float | None] = mapped_column(Double)
 
     participant: Mapped[Participant] = relationship(back_populates="trials")
 

@@ -18,6 +18,7 @@ from server.db.migrate import current_revision, downgrade, head_revision, upgrad
 from server.db.models import Base
 
 REPO = Path(__file__).resolve().parents[2]
+MIGRATIONS = REPO / "server" / "db" / "migrations" / "versions"
 TABLES = {"study", "seat", "participant", "trial", "step", "prediction", "answer", "event"}
 
 
@@ -53,7 +54,7 @@ def test_upgrade_is_idempotent_and_reversible(db_url: str) -> None:
     assert current_revision(db_url) is None
     upgrade(db_url)
     upgrade(db_url)  # every start calls it
-    assert current_revision(db_url) == head_revision() == "0001"
+    assert current_revision(db_url) == head_revision() == sorted(p.name[:4] for p in MIGRATIONS.glob("0*.py"))[-1]
     downgrade(db_url, revision="base")
     engine = make_engine(db_url)
     assert set(inspect(engine).get_table_names()) == {"alembic_version"}
