@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import weakref
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -122,16 +122,19 @@ class Schema:
         return cache[key]
 
 
-def find_study(conn: Connection, slug: str) -> Row[Any]:
-    """The ``study`` row of ``slug``.
+def find_study(conn: Connection, slug: str, aliases: Sequence[str] = ()) -> Row[Any]:
+    """The ``study`` row of ``slug``, else of the first of ``aliases`` that is there (e.g. the slug that a
+    shipped study file of that name declares: ``demo`` for ``steering-demo``).
 
     Raises:
-        LookupError: no study has that slug; the message lists the ones there are.
+        LookupError: no study has any of those slugs; the message lists the ones there are.
     """
     study = Schema.of(conn).study
-    row = conn.execute(select(study).where(study.c.slug == slug)).first()
-    if row is None:
-        known = conn.execute(select(study.c.slug).order_by(study.c.slug)).scalars().all()
-        there = ", ".join(known) if known else "none"
-        raise LookupError(f"no study {slug!r} in {redact(conn.engine.url)} (studies there: {there})")
-    return row
+    for name in (slug, *aliases):
+        row = conn.execute(select(study).where(study.c.slug == name)).first()
+        if row is not None:
+            return row
+    known = conn.execute(select(study.c.slug).order_by(study.c.slug)).scalars().all()
+    there = ", ".join(known) if known else "none"
+    tried = f" or {', '.join(repr(a) for a in aliases)}" if aliases else ""
+    raise LookupError(f"no study {slug!r}{tried} in {redact(conn.engine.url)} (studies there: {there})")

@@ -5,7 +5,8 @@ returns a :class:`matplotlib.figure.Figure`, which :func:`save` writes as PNG.
   layout (workspace, starts, subgoals, goals), as in the paper's Figure 1;
 - :func:`conditions`: success, completion time and prediction error per condition with 95% CIs and
   each participant's values;
-- :func:`alignment`: expectation alignment (prediction error) against task performance, with a fit;
+- :func:`alignment`: expectation alignment (prediction error) against task performance, with the
+  within-participant fits of the repeated-measures correlation;
 - :func:`order_effects`: success and completion time by position in the order, per condition.
 
 The layout helpers (:func:`draw_workspace`, :func:`draw_layout`, :func:`layout_legend`) are shared
@@ -15,6 +16,7 @@ with the Figure 1 reproduction.
 from __future__ import annotations
 
 import json
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,7 +28,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
-from analysis.stats import spearman, t_interval, wilson
+from analysis.stats import success_rate, t_interval, wilson
 from policies.envs import SPEC
 
 __all__ = [
@@ -228,39 +230,53 @@ def conditions(measures: pd.DataFrame, trials: pd.DataFrame, conditions: Sequenc
 
 
 # -- alignment against performance -----------------------------------------------------------------------
-def _fit(ax: Axes, x: np.ndarray, y: np.ndarray) -> None:
-    """Least-squares line with its 95% confidence band."""
-    from scipy import stats as sps
+RANGES = {"success_rate": (0.0, 1.0), "completion_time_s": (0.0, np.inf)}
+"""Where a performance measure can lie: a fitted line is drawn only inside it."""
 
-    if len(x) < 3 or np.ptp(x) == 0:
+
+def _within_lines(ax: Axes, data: pd.DataFrame, column: str, slope: float | None) -> None:
+    """Each participant's line with the repeated-measures correlation's common slope, through their own means,
+    over their own range of prediction error, and only where it stays inside the measure's range."""
+    if slope is None or not np.isfinite(slope):
         return
-    slope, intercept = np.polyfit(x, y, 1)
-    grid = np.linspace(x.min(), x.max(), 100)
-    resid = y - (slope * x + intercept)
-    s = np.sqrt((resid**2).sum() / (len(x) - 2))
-    half = sps.t.ppf(0.975, len(x) - 2) * s * np.sqrt(1 / len(x) + (grid - x.mean()) ** 2 / ((x - x.mean()) ** 2).sum())
-    ax.plot(grid, slope * grid + intercept, color="0.2", lw=1.5, label="least-squares fit")
-    ax.fill_between(
-        grid,
-        slope * grid + intercept - half,
-        slope * grid + intercept + half,
-        color="0.5",
-        alpha=0.2,
-        label="95% CI of the fit",
-    )
+    lo, hi = RANGES.get(column, (-np.inf, np.inf))
+    for i, (_, mine) in enumerate(data.groupby("participant_id")):
+        x = mine["prediction_error"].to_numpy(float)
+        if len(x) < 2 or np.ptp(x) == 0:
+            continue
+        grid = np.linspace(x.min(), x.max(), 50)
+        line = mine[column].mean() + slope * (grid - x.mean())
+        line = np.where((line >= lo) & (line <= hi), line, np.nan)
+        ax.plot(
+            grid, line, color="0.45", lw=0.8, alpha=0.6, zorder=2, label="within-participant fit" if i == 0 else None
+        )
 
 
-def _rho_text(rho: Mapping[str, Any]) -> str:
-    if rho.get("rho") is None:
-        return f"Spearman: {rho.get('skipped', 'undefined')} (n = {rho['n']})"
-    lo, hi = rho["ci95"]
+def _slope(data: pd.DataFrame, column: str) -> float | None:
+    """The common within-participant slope (the repeated-measures correlation's), by least squares."""
+    x = data["prediction_error"] - data.groupby("participant_id")["prediction_error"].transform("mean")
+    y = data[column] - data.groupby("participant_id")[column].transform("mean")
+    ss = float((x * x).sum())
+    return float((x * y).sum() / ss) if ss > 0 else None
+
+
+def _r_text(result: Mapping[str, Any] | None, what: str) -> str:
+    if not result:
+        return f"{what}: –"
+    if result.get("r") is None:
+        return f"{what}: {result.get('skipped', 'undefined')}"
+    lo, hi = result["ci95"]
     ci = f" [{lo:.2f}, {hi:.2f}]" if lo is not None and hi is not None else ""
-    return f"Spearman ρ = {rho['rho']:.2f}{ci}, p = {rho['p']:.3g}, n = {rho['n']}"
+    return f"{what}: r = {result['r']:.2f}{ci}, p = {result['p']:.3g}, df = {result['df']}"
 
 
-def alignment(measures: pd.DataFrame, conditions: Sequence[str]) -> Figure:
-    """Prediction error against success and completion time, one point per participant × condition."""
-    fig = Figure(figsize=(11, 4.6), layout="constrained")
+def alignment(
+    measures: pd.DataFrame, conditions: Sequence[str], correlations: Mapping[str, Any] | None = None
+) -> Figure:
+    """Prediction error against success and completion time, one point per participant × condition, with each
+    participant's within-participant line; the titles give the repeated-measures correlations and the
+    per-condition ρ (``correlations``: :func:`analysis.alignment.alignment_correlations`)."""
+    fig = Figure(figsize=(12, 5.4), layout="constrained")
     if measures.empty or "prediction_error" not in measures or measures["prediction_error"].isna().all():
         return _no_data(fig, "expectation alignment (no predictions)")
     axes = fig.subplots(1, 2)
@@ -268,40 +284,53 @@ def alignment(measures: pd.DataFrame, conditions: Sequence[str]) -> Figure:
         (axes[0], "success_rate", "task success (share of trials)"),
         (axes[1], "completion_time_s", "completion time of successful trials (s)"),
     ):
-        data = measures[["condition", "prediction_error", column]].dropna()
+        data = measures[["participant_id", "condition", "prediction_error", column]].dropna()
+        found = (correlations or {}).get(f"prediction_error~{column}", {})
+        rhos = found.get("per_condition", {})
         for i, cond in enumerate(conditions):
             mine = data[data["condition"] == cond]
+            rho = rhos.get(cond, {}).get("rho")
+            tag = f"{cond} (ρ = {rho:.2f}, n = {len(mine)})" if rho is not None else f"{cond} (ρ: –, n = {len(mine)})"
             ax.scatter(
                 mine["prediction_error"],
                 mine[column],
                 color=condition_colour(cond, i),
                 s=28,
-                alpha=0.8,
+                alpha=0.85,
                 edgecolor="white",
                 lw=0.5,
-                label=cond,
+                label=tag,
                 zorder=3,
             )
-        x, y = data["prediction_error"].to_numpy(float), data[column].to_numpy(float)
-        _fit(ax, x, y)
-        ax.set_title(_rho_text(spearman(x, y)), fontsize=9.5)
+        _within_lines(ax, data, column, _slope(data, column))
+        lines = [
+            _r_text(found.get("adjusted"), "adjusted for condition"),
+            _r_text(found.get("repeated_measures"), "rm"),
+        ]
+        ax.set_title("\n".join(textwrap.fill(line, 78) for line in lines), fontsize=9)
         ax.set_xlabel("prediction error d(W(s), actual) (m): lower = closer to expectation")
         ax.set_ylabel(label)
         ax.grid(color="0.92")
         ax.set_axisbelow(True)
-    axes[0].set_ylim(-0.05, 1.05)  # a share: the straight fit is clipped to it
-    axes[0].legend(loc="best", fontsize=8.5, frameon=False)
-    fig.suptitle("Expectation alignment against task performance (one point per participant × condition)", fontsize=11)
+        ax.legend(loc="best", fontsize=8, frameon=False, title="per condition: Spearman ρ", title_fontsize=8)
+    axes[0].set_ylim(-0.05, 1.05)
+    fig.suptitle(
+        "Expectation alignment against task performance: within-participant (repeated-measures) correlations; "
+        "one point per participant × condition",
+        fontsize=10.5,
+    )
     return fig
 
 
 # -- order effects ----------------------------------------------------------------------------------------
-def order_effects(measures: pd.DataFrame, conditions: Sequence[str]) -> Figure:
-    """Mean success and completion time by position in the order (1 = first block), one line per condition."""
+def order_effects(measures: pd.DataFrame, trials: pd.DataFrame, conditions: Sequence[str]) -> Figure:
+    """Success (pooled over trials, Wilson 95% CI) and mean completion time (t 95% CI) by position in the order
+    (1 = first block), one line per condition."""
     fig = Figure(figsize=(11, 4.4), layout="constrained")
     data = measures.dropna(subset=["position"]) if "position" in measures else measures.iloc[0:0]
     if data.empty:
         return _no_data(fig, "order effects")
+    done = trials[trials["complete"]].dropna(subset=["position"])
     axes = fig.subplots(1, 2)
     positions = sorted(int(p) for p in data["position"].unique())
     width = 0.12
@@ -310,18 +339,23 @@ def order_effects(measures: pd.DataFrame, conditions: Sequence[str]) -> Figure:
         (axes[1], "completion_time_s", "completion time of successful trials (s)"),
     ):
         for i, cond in enumerate(conditions):
-            mine = data[data["condition"] == cond]
             xs, ys, lo, hi, ns = [], [], [], [], []
             for pos in positions:
-                v = mine.loc[mine["position"] == pos, column].dropna().to_numpy(float)
-                if len(v) == 0:
+                if column == "success_rate":
+                    wins = done.loc[(done["condition"] == cond) & (done["position"] == pos), "success"]
+                    rate = success_rate(wins)
+                    centre, (a, b), n = rate["rate"], rate["wilson_ci95"], rate["trials"]
+                else:
+                    mine = data[(data["condition"] == cond) & (data["position"] == pos)]
+                    v = mine[column].dropna().to_numpy(float)
+                    centre, (a, b), n = (v.mean() if len(v) else None), t_interval(v), len(v)
+                if centre is None or n == 0:
                     continue
-                a, b = t_interval(v)
                 xs.append(pos + (i - (len(conditions) - 1) / 2) * width)
-                ys.append(v.mean())
-                lo.append(max(v.mean() - a, 0.0) if a is not None else 0.0)
-                hi.append(max(b - v.mean(), 0.0) if b is not None else 0.0)
-                ns.append(len(v))
+                ys.append(centre)
+                lo.append(max(centre - a, 0.0) if a is not None else 0.0)
+                hi.append(max(b - centre, 0.0) if b is not None else 0.0)
+                ns.append(n)
             if xs:
                 colour = condition_colour(cond, i)
                 ax.errorbar(xs, ys, yerr=[lo, hi], fmt="-o", color=colour, capsize=4, lw=1.6, ms=5, label=cond)
@@ -333,6 +367,8 @@ def order_effects(measures: pd.DataFrame, conditions: Sequence[str]) -> Figure:
         ax.grid(axis="y", color="0.92")
         ax.set_axisbelow(True)
     axes[0].set_ylim(-0.05, 1.05)
+    axes[0].set_title("success pooled over trials, Wilson 95% CI (numbers: trials)", fontsize=9.5)
+    axes[1].set_title("mean over participants, t 95% CI (numbers: participants)", fontsize=9.5)
     axes[0].legend(loc="best", fontsize=8.5, frameon=False)
-    fig.suptitle("Order effects: mean by position, t 95% CI (numbers: participants)", fontsize=11)
+    fig.suptitle("Order effects by position of the block", fontsize=11)
     return fig

@@ -8,7 +8,8 @@ Per participant × condition (:func:`measures`), the unit of the within-subjects
 
 - ``success_rate``: share of the condition's completed teleop trials that succeeded;
 - ``completion_time_s``: mean time to success over the successful trials (undefined without one);
-- ``trial_time_s``: mean time to the trial's end, success or time limit;
+- ``trial_time_s``: mean time steered to the trial's end, success or time limit (the trial's ``steering_s``,
+  without countdown and pause; the last step's simulation time for databases before migration 0002);
 - ``path_length``: mean path length of the robot per trial (metres);
 - ``ood_fraction``: OOD steps over all teleop steps of the condition;
 - ``prediction_error``: mean over the condition's prediction trials of d(W(s), actual), the paper's
@@ -17,9 +18,15 @@ Per participant × condition (:func:`measures`), the unit of the within-subjects
 - ``likert_<item>``: the block questionnaire's Likert answers;
 - ``<tlx>_raw``: raw NASA-TLX, the unweighted mean of the six subscales (0-100, higher = more
   workload; ``performance`` runs from perfect to failure as in the original), and each subscale as
-  ``<tlx>_<subscale>``.
+  ``<tlx>_<subscale>``;
+- ``scale_<composite>``: a composite scale of the study's analysis plan, the mean of its Likert items
+  with reverse-coded items scored ``points + 1 − answer``;
+- ``final_<item>``: the final questionnaire's Likert answers, one per participant (the same on each of
+  their rows; they do not vary by condition and get no within-subjects test).
 
 A trial that never ended (the participant left mid-trial) is counted in ``n_incomplete`` and left out.
+Practice trials (kind ``practice``) are never measured. :func:`prediction_measures` gives the
+prediction error of each prediction, the rows of its mixed model.
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ import numpy as np
 import pandas as pd
 
 from policies.envs.task import SPEC, TaskSpec, reached
-from study.definition import TLX_SUBSCALES
+from study.definition import TLX_SUBSCALES, LikertItem, StudyDefinition
 
 __all__ = [
     "KEY",
@@ -44,6 +51,7 @@ __all__ = [
     "measure_columns",
     "measures",
     "prediction_errors",
+    "prediction_measures",
     "trial_measures",
 ]
 
@@ -59,15 +67,44 @@ class Measure:
     unit: str
     better: str
     """``higher`` or ``lower``: which direction is the better outcome."""
+    definition: str = ""
 
 
 MEASURES: dict[str, Measure] = {
-    "success_rate": Measure("task success", "share of trials", "higher"),
-    "completion_time_s": Measure("completion time (successful trials)", "s", "lower"),
-    "trial_time_s": Measure("time to the trial's end", "s", "lower"),
-    "path_length": Measure("path length", "m", "lower"),
-    "ood_fraction": Measure("OOD steps", "share of steps", "lower"),
-    "prediction_error": Measure("prediction error d(W(s), actual)", "m", "lower"),
+    "success_rate": Measure(
+        "task success",
+        "share of trials (0-1)",
+        "higher",
+        "share of the condition's completed teleop trials in which the logged path reached every subgoal "
+        "(any order), then the goal, within the task's tolerances (recomputed from the positions)",
+    ),
+    "completion_time_s": Measure(
+        "completion time (successful trials)",
+        "s",
+        "lower",
+        "mean simulation time from the trial's first step to the goal, over the condition's successful trials "
+        "(undefined without one)",
+    ),
+    "trial_time_s": Measure(
+        "time to the trial's end",
+        "s",
+        "lower",
+        "mean time steered per trial, to success or the time limit (countdown and pauses excluded)",
+    ),
+    "path_length": Measure("path length", "m", "lower", "mean length of the robot's path per teleop trial"),
+    "ood_fraction": Measure(
+        "OOD steps",
+        "share of steps (0-1)",
+        "lower",
+        "teleop steps the detector flagged out of distribution, over all the condition's teleop steps",
+    ),
+    "prediction_error": Measure(
+        "prediction error d(W(s), actual)",
+        "m",
+        "lower",
+        "mean distance (L1 unless --metric says otherwise) between the participant's clicked prediction and "
+        "where the robot was steps_ahead steps later under the condition: the paper's expectation alignment",
+    ),
 }
 """The task and alignment measures; questionnaire columns are added per study (see :func:`measure_columns`)."""
 
@@ -150,11 +187,12 @@ def trial_measures(tables: Mapping[str, pd.DataFrame], spec: TaskSpec = SPEC) ->
             subgoals = np.asarray(json.loads(tr.subgoals) if isinstance(tr.subgoals, str) else [], float).reshape(-1, 2)
             hit = _success_step(nxt, np.array([tr.goal_x, tr.goal_y], float), subgoals, spec)
             sim_time = g["sim_time"].to_numpy(float)
+            steered = getattr(tr, "steering_s", None)
             ood = g["ood"].fillna(False).to_numpy(bool)
             row |= {
                 "success": hit is not None,
                 "completion_time_s": sim_time[hit] if hit is not None else np.nan,
-                "trial_time_s": sim_time[-1],
+                "trial_time_s": sim_time[-1] if pd.isna(steered) else float(steered),
                 "path_length": float(np.linalg.norm(nxt - state, axis=1).sum()),
                 "n_ood": int(ood.sum()),
                 "ood_fraction": float(ood.mean()),
@@ -211,17 +249,67 @@ def _questionnaire(answers: pd.DataFrame) -> pd.DataFrame:
     return wide
 
 
+def _scales(wide: pd.DataFrame, definition: StudyDefinition | None) -> pd.DataFrame:
+    """The analysis plan's composite scales: the mean of their items, reverse-coded ones flipped (all items needed)."""
+    if definition is None or definition.analysis is None:
+        return wide
+    likert = {q.id: q for q in definition.questionnaires.after_block if isinstance(q, LikertItem)}
+    for comp in definition.analysis.composites:
+        columns = [f"likert_{i}" for i in comp.items]
+        if not set(columns) <= set(wide):
+            wide[comp.column] = np.nan
+            continue
+        scored = [
+            likert[i].points + 1 - wide[c] if likert[i].reverse else wide[c]
+            for i, c in zip(comp.items, columns, strict=True)
+        ]
+        wide[comp.column] = pd.concat(scored, axis=1).mean(axis=1, skipna=False)
+    return wide
+
+
+def _final(answers: pd.DataFrame) -> pd.DataFrame:
+    """The final questionnaire's numeric answers, one row per participant, columns ``final_<item>``."""
+    final = answers[(answers["questionnaire"] == "final") & answers["value_number"].notna()]
+    if final.empty:
+        return pd.DataFrame(columns=["participant_id"])
+    wide = final.assign(column="final_" + final["item_id"].str.replace(".", "_", regex=False)).pivot_table(
+        index="participant_id", columns="column", values="value_number", aggfunc="mean"
+    )
+    wide.columns.name = None
+    return wide.reset_index()
+
+
+def prediction_measures(tables: Mapping[str, pd.DataFrame], metric: str = "l1") -> pd.DataFrame:
+    """One row per prediction under a condition: its error, the prediction trial (``layout_index``), its place
+    in the prediction phase (``trial_number``, from 0) and the condition's ``position`` in the participant's order."""
+    predictions = tables["predictions"]
+    predictions = predictions[predictions["condition"].notna()]
+    orders = _orders(tables["participants"])
+    out = predictions[["participant_id", "prediction_id", "condition", "layout_index", "trial_number"]].copy()
+    out["position"] = pd.array(
+        [
+            orders[int(p)].index(c) + 1 if c in orders.get(int(p), ()) else pd.NA
+            for p, c in zip(out["participant_id"], out["condition"], strict=True)
+        ],
+        dtype="Int64",
+    )
+    out["prediction_error"] = prediction_errors(predictions, metric)
+    return out.reset_index(drop=True)
+
+
 def measures(
     tables: Mapping[str, pd.DataFrame],
     metric: str = "l1",
     spec: TaskSpec = SPEC,
     trials: pd.DataFrame | None = None,
+    definition: StudyDefinition | None = None,
 ) -> pd.DataFrame:
     """One row per participant × condition with data (see the module's docstring for the columns).
 
     Rows are ordered by participant, then by the participant's condition order; ``position`` is the
     condition's place in that order (1 = first block), ``status`` the participant's. ``trials``, if the
-    caller has them already, are :func:`trial_measures` of the same tables.
+    caller has them already, are :func:`trial_measures` of the same tables; ``definition`` gives the
+    composite scales and reverse-coded items of its analysis plan.
     """
     distance(np.zeros(1), np.zeros(1), metric)  # an unknown metric fails before any work
     if trials is None:
@@ -249,7 +337,7 @@ def measures(
         .reset_index()
     )
     out = task.merge(alignment, on=list(KEY), how="outer")
-    out = out.merge(_questionnaire(tables["answers"]), on=list(KEY), how="outer")
+    out = out.merge(_scales(_questionnaire(tables["answers"]), definition), on=list(KEY), how="outer")
     if out.empty:
         return out.reindex(columns=measure_columns(out))
     people = tables["participants"].set_index("participant_id")
@@ -263,6 +351,7 @@ def measures(
     for col in ("n_trials", "n_success", "n_incomplete", "n_predictions"):
         out[col] = out[col].fillna(0).astype(int)
     out["position"] = out["position"].astype("Int64")
+    out = out.merge(_final(tables["answers"]).astype({"participant_id": int}), on="participant_id", how="left")
     out = out.sort_values(["participant_id", "position", "condition"], na_position="last", ignore_index=True)
     return out.reindex(columns=measure_columns(out))
 
@@ -272,6 +361,9 @@ def measure_columns(frame: pd.DataFrame | Sequence[str]) -> list[str]:
     have = list(frame.columns) if isinstance(frame, pd.DataFrame) else list(frame)
     head = [*KEY, "position", "status", "n_trials", "n_success", "n_incomplete", "n_predictions", *MEASURES]
     likert = sorted(c for c in have if c.startswith("likert_"))
-    tlx = sorted(c for c in have if c not in head and c not in likert and c not in ("status",))
+    scales = sorted(c for c in have if c.startswith("scale_"))
+    final = sorted(c for c in have if c.startswith("final_"))
+    known = {*head, *likert, *scales, *final}
+    tlx = sorted(c for c in have if c not in known)
     raw = [c for c in tlx if c.endswith("_raw")]
-    return head + likert + raw + [c for c in tlx if c not in raw]
+    return head + likert + scales + raw + [c for c in tlx if c not in raw] + final

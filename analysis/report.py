@@ -1,20 +1,17 @@
 """``report.html``: one self-contained page (figures embedded as base64 PNG, no external files) with the
-results at a glance, the figures, every test and model with its n, assumptions and CIs, the order
-effects, the measures table, the data's provenance and the study's configuration.
+participant flow, the planned tests, the results at a glance, the figures, then every exploratory test
+and model with its n, assumptions and CIs, carry-over and learning, the order effects, the codebook,
+the measures table, the data's provenance and the study's configuration.
 """
 
 from __future__ import annotations
 
 import base64
-import html
-from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-import numpy as np
-import pandas as pd
-
-from analysis.measures import MEASURES
+from analysis import report_sections as sections
+from analysis._html import _ci, _e, _flag, _label, _list, _num, _p, _p_is, _table
 
 if TYPE_CHECKING:
     from analysis.analyze import Analysis
@@ -42,72 +39,12 @@ FIGURE_CAPTIONS = {
     "conditions": "Per condition: task success pooled over trials with its Wilson 95% CI; completion time (successful "
     "trials) and prediction error as means over participants with t 95% CIs. Gray lines: each participant.",
     "alignment": "Expectation alignment (prediction error, lower = the robot went where the participant expected) "
-    "against task performance; one point per participant × condition, least-squares line with its 95% band.",
-    "order_effects": "Order effects: mean success and completion time by position of the block in the participant's "
-    "order, per condition, with t 95% CIs; the numbers are participants.",
+    "against task performance; one point per participant × condition. Gray: each participant's line with the "
+    "common within-participant slope (the repeated-measures correlation's), drawn only inside the measure's range.",
+    "order_effects": "Order effects by position of the block in the participant's order, per condition: success "
+    "pooled over trials with Wilson 95% CIs (numbers: trials), completion time as means with t 95% CIs (numbers: "
+    "participants).",
 }
-
-
-def _e(value: Any) -> str:
-    return html.escape(str(value))
-
-
-def _num(value: Any, digits: int = 3) -> str:
-    """A number for a table: ``digits`` significant digits, scientific only for the very small."""
-    if value is None or (not isinstance(value, str) and pd.isna(value)):
-        return "–"
-    if isinstance(value, int | np.integer) and not isinstance(value, bool):
-        return str(value)
-    v = float(value)
-    if v == 0:
-        return "0"
-    if abs(v) < 1e-3:
-        return f"{v:.{digits - 1}e}"
-    return f"{v:.0f}" if abs(v) >= 10**digits else f"{v:.{digits}g}"
-
-
-def _p(value: Any) -> str:
-    if value is None:
-        return "–"
-    return "< 0.001" if float(value) < 0.001 else f"{float(value):.3f}"
-
-
-def _p_is(value: Any) -> str:
-    """``p = 0.012`` or ``p < 0.001``, for running text."""
-    shown = _p(value)
-    return f"p {shown}" if shown.startswith("<") else f"p = {shown}"
-
-
-def _ci(pair: Sequence[Any] | None, digits: int = 3) -> str:
-    if not pair or pair[0] is None or pair[1] is None:
-        return "–"
-    return f"[{_num(pair[0], digits)}, {_num(pair[1], digits)}]"
-
-
-def _table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
-    head = "".join(f"<th>{_e(h)}</th>" for h in header)
-    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>" for row in rows)
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
-
-
-def _label(measure: str) -> str:
-    m = MEASURES.get(measure)
-    if m is not None:
-        return f"{m.label} ({m.unit}; {m.better} is better)"
-    if measure.startswith("likert_"):
-        return f"Likert: {measure.removeprefix('likert_')} (1 to 7 or 5; higher = more agreement)"
-    if measure.endswith("_raw"):
-        return f"raw NASA-TLX {measure.removesuffix('_raw')} (0-100; lower = less workload)"
-    return measure
-
-
-def _flag(text: str | None) -> str:
-    return f'<p class="small">⚠ {_e(text)}</p>' if text else ""
-
-
-def _list(items: Iterable[Any], cls: str = "tight") -> str:
-    entries = "".join(f"<li>{_e(i)}</li>" for i in items)
-    return f'<ul class="{cls}">{entries}</ul>' if entries else ""
 
 
 # -- sections ---------------------------------------------------------------------------------------
@@ -130,7 +67,8 @@ def _glance(result: Analysis) -> str:
         rows.append(cells)
     header = ["condition", "participants", "success, pooled [Wilson 95% CI]", *measures]
     note = (
-        "<p class='meta'>Means over participants with t-based 95% CIs; the participant × condition is the unit. "
+        "<p class='meta'>Means over participants with 95% CIs (Wilson over the pooled trials for success, t "
+        "otherwise); the participant × condition is the unit. "
         f"Prediction error metric: {_e(result.summary['prediction_error_metric'])}.</p>"
     )
     legend = _list(f"{m}: {_label(m)}" for m in measures)
@@ -182,6 +120,7 @@ def _within(result: Analysis) -> str:
         header = ["pair (a − b)", "n", "W+ / W−", "p", "p (Holm)", "rank-biserial r [95% CI]"]
         header += ["median diff. [95% CI]", "mean diff. [t 95% CI]", "non-zero", "p from"]
         parts.append(_table(header, rows))
+    parts.insert(0, f"<p class='meta'>{_e(result.stats['exploratory_note'])}.</p>")
     first = next((r for r in result.stats["within_subjects"].values() if "friedman" in r), None)
     if first is not None:
         parts.append(
@@ -193,54 +132,6 @@ def _within(result: Analysis) -> str:
             "participants (2000 resamples, seed 0) except the mean difference's (t).</p></details>"
         )
     return "".join(parts)
-
-
-def _model(name: str, res: Mapping[str, Any]) -> str:
-    status = res.get("status", "")
-    cls = "ok" if status == "ok" else "bad"
-    parts = [f"<h3>{_e(name)}</h3>", f"<p>{_e(res['model'])}: <code>{_e(res['formula'])}</code><br>"]
-    parts.append(
-        f"status: <b class='{cls}'>{_e(status)}</b>{' — ' + _e(res['reason']) if res.get('reason') else ''}; "
-        f"n = {res['n_obs']} trials of {res['n_groups']} participants; reference: {_e(res.get('reference'))}.</p>"
-    )
-    parts.append(_flag(res.get("small_sample")))
-    effects = res.get("fixed_effects") or []
-    if effects and "log_odds" in effects[0]:
-        rows = [
-            [_e(f["term"]), _num(f["log_odds"]), _ci(f["ci95"]), _num(f["odds_ratio"]), _ci(f["odds_ratio_ci95"])]
-            for f in effects
-        ]
-        parts.append(_table(["term", "log-odds", "95% interval", "odds ratio", "95% interval"], rows))
-        parts.append(f"<p class='meta'>random-intercept SD (log-odds): {_num(res.get('random_intercept_sd'))}</p>")
-    elif effects:
-        rows = [[_e(f["term"]), _num(f["estimate"]), _num(f["se"]), _ci(f["ci95"]), _p(f["p"])] for f in effects]
-        parts.append(_table(["term", "estimate", "SE", "Wald 95% CI", "p"], rows))
-        parts.append(
-            f"<p class='meta'>random-intercept variance {_num(res.get('random_intercept_var'))}, "
-            f"residual variance {_num(res.get('residual_var'))}</p>"
-        )
-    notes = [*res.get("notes", []), *(f"warning from the fit: {w}" for w in res.get("warnings", []))]
-    parts.append(_list(notes))
-    parts.append(f"<details><summary>Assumptions</summary>{_list(res['assumptions'])}</details>")
-    return "".join(parts)
-
-
-def _correlations(result: Analysis) -> str:
-    rows = []
-    for res in result.stats["correlations"].values():
-        if res.get("skipped"):
-            rows.append([f"{_e(res['x'])} ~ {_e(res['y'])}", res["n"], "–", "–", "–", _e(res["skipped"])])
-            continue
-        flag = _e(res["small_sample"]) if res.get("small_sample") else ""
-        rows.append(
-            [f"{_e(res['x'])} ~ {_e(res['y'])}", res["n"], _num(res["rho"]), _ci(res["ci95"]), _p(res["p"]), flag]
-        )
-    first = next(iter(result.stats["correlations"].values()))
-    return (
-        _table(["pair", "n", "Spearman ρ", "95% CI (Fisher z)", "p", "note"], rows)
-        + f"<p class='meta'>Unit: {_e(first['unit'])}.</p>"
-        + f"<details><summary>Assumptions</summary>{_list(first['assumptions'])}</details>"
-    )
 
 
 def _order(result: Analysis) -> str:
@@ -308,8 +199,9 @@ def _provenance(result: Analysis) -> str:
     note = f"<p class='meta'>{_e(art['note'])}.</p>" if art.get("note") else ""
     files = (
         "<p>Written next to this report: <code>tables/*.csv|parquet</code> (the tidy tables), "
-        "<code>trial_measures.csv</code>, <code>measures.csv</code>, <code>measures.json</code>, "
-        "<code>stats.json</code>, <code>figures/*.png</code>, <code>study.yaml</code>.</p>"
+        "<code>trial_measures.csv</code>, <code>prediction_measures.csv</code>, <code>measures.csv</code>, "
+        "<code>measures.json</code>, <code>codebook.csv</code>, <code>stats.json</code>, <code>figures/*.png</code>, "
+        "<code>study.yaml</code>.</p>"
     )
     return _table(["", ""], rows) + note + files
 
@@ -317,39 +209,34 @@ def _provenance(result: Analysis) -> str:
 def render_report(result: Analysis, study_yaml: str) -> str:
     """The report's HTML."""
     title = result.study.get("title", result.study.get("slug", "study"))
-    people = result.tables["participants"]
-    statuses = ", ".join(f"{n} {s}" for s, n in people["status"].value_counts().items()) if len(people) else "none"
+    stages = {s["stage"]: s["n"] for s in result.stats["participant_flow"]["stages"]}
+    counted = ", ".join(f"{stages[k]} {k}" for k in ("completed", "withdrawn", "abandoned", "in progress") if stages[k])
     head = (
         f"<h1>{_e(title)} <small>({_e(result.study.get('slug'))})</small></h1>"
         f"<p class='meta'>Analysed {_e(result.provenance['exported_at'])} from {_e(result.provenance['database'])}. "
-        f"Participants: {len(people)} ({_e(statuses)}). Conditions: {_e(', '.join(result.conditions))}.</p>"
+        f"Participants: {stages['decided at consent']} decided at consent ({_e(counted or 'none yet')}; "
+        "see the participant flow), "
+        f"{stages['analysed']} analysed. Conditions: {_e(', '.join(result.conditions))}.</p>"
     )
     if result.problems:
         head += f"<div class='problems'><b>What could not be computed</b>{_list(result.problems)}</div>"
-    sections = [
+    parts = [
+        ("flow", "Participant flow", sections.flow(result)),
+        ("planned", "Planned tests (confirmatory)", sections.planned(result)),
         ("glance", "Results at a glance", _glance(result)),
         ("figures", "Figures", _figures(result)),
-        ("tests", "Within-subjects tests", _within(result)),
-        (
-            "models",
-            "Mixed-effects models",
-            "".join(
-                _model(name, result.stats["mixed_models"][key])
-                for key, name in (
-                    ("success_logistic", "Task success: logistic mixed model"),
-                    ("success_linear", "Task success: linear probability mixed model"),
-                    ("completion_time", "Completion time (successful trials): linear mixed model"),
-                )
-            ),
-        ),
-        ("alignment", "Expectation alignment and task performance", _correlations(result)),
+        ("tests", "Within-subjects tests (exploratory)", _within(result)),
+        ("models", "Mixed-effects models (exploratory)", sections.models(result)),
+        ("alignment", "Expectation alignment and task performance", sections.alignment(result)),
+        ("carry-over", "Carry-over and learning", sections.carry_over(result)),
         ("order", "Order effects", _order(result)),
+        ("codebook", "Codebook", sections.codebook(result.codebook)),
         ("measures", "Measures per participant × condition", _measures_table(result)),
         ("provenance", "Data and provenance", _provenance(result)),
         ("config", "Study configuration", f"<pre>{_e(study_yaml)}</pre>"),
     ]
-    nav = " · ".join(f"<a href='#{key}'>{_e(name)}</a>" for key, name, _ in sections)
-    body = "".join(f"<h2 id='{key}'>{_e(name)}</h2>{content}" for key, name, content in sections)
+    nav = " · ".join(f"<a href='#{key}'>{_e(name)}</a>" for key, name, _ in parts)
+    body = "".join(f"<h2 id='{key}'>{_e(name)}</h2>{content}" for key, name, content in parts)
     return (
         "<!doctype html><html lang='en'><head><meta charset='utf-8'>"
         f"<title>Analysis: {_e(title)}</title><style>{_CSS}</style></head>"

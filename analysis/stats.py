@@ -3,7 +3,7 @@ that states its n and its confidence intervals, and says when its sample is smal
 
 - :func:`describe`: mean with a t-based 95% CI, SD, median (the participant is the unit).
 - :func:`t_interval`: the t-based CI of a mean.
-- :func:`wilson`: the Wilson score interval of a pooled proportion.
+- :func:`wilson`: the Wilson score interval of a pooled proportion; :func:`success_rate`, a rate with it.
 - :func:`bootstrap_ci`: a seeded percentile-bootstrap CI over participants.
 - :func:`spearman`: Spearman's rho with a Fisher-z CI (Bonett & Wright's standard error).
 
@@ -30,6 +30,7 @@ __all__ = [
     "finite",
     "small_sample",
     "spearman",
+    "success_rate",
     "t_interval",
     "wilson",
 ]
@@ -91,6 +92,14 @@ def wilson(successes: int, n: int, level: float = LEVEL) -> tuple[float | None, 
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def success_rate(successes: Sequence[bool] | np.ndarray) -> dict[str, Any]:
+    """A success rate pooled over trials with its Wilson 95% CI: the interval every rate in the report carries."""
+    x = np.asarray(successes, float)
+    x = x[np.isfinite(x)]
+    wins, n = int(x.sum()), len(x)
+    return {"trials": n, "successes": wins, "rate": wins / n if n else None, "wilson_ci95": list(wilson(wins, n))}
 
 
 def bootstrap_ci(

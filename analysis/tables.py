@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import JSON, Row, Text, cast, func, select
+from sqlalchemy import JSON, ColumnElement, Row, Table, Text, cast, func, not_, select
 from sqlalchemy.engine import Connection
 
 from analysis.database import Schema
@@ -181,12 +181,18 @@ class Plans:
             return None, None
 
 
+def _of_study(p: Table, study_id: int) -> ColumnElement[bool]:
+    """The study's participants, without the console's preview walks (a database before revision 0003 has none)."""
+    clause = p.c.study_id == study_id
+    return clause & not_(p.c.preview) if "preview" in p.c else clause
+
+
 def _participants(conn: Connection, s: Schema, study: Row[Any], plans: Plans) -> tuple[pd.DataFrame, dict[int, Any]]:
     p, seat = s.participant, s.seat
     found = conn.execute(
         select(p, seat.c.cell)
         .outerjoin(seat, (seat.c.study_id == p.c.study_id) & (seat.c.seat_index == p.c.seat_index))
-        .where(p.c.study_id == study.id)
+        .where(_of_study(p, study.id))
         .order_by(p.c.id)
     ).all()
     by_id = {r.id: plans.plan(r) for r in found}
@@ -210,7 +216,7 @@ def _trials(
         select(trial, n_steps.c.n)
         .join(p, p.c.id == trial.c.participant_id)
         .outerjoin(n_steps, n_steps.c.trial_id == trial.c.id)
-        .where(p.c.study_id == study_id)
+        .where(_of_study(p, study_id))
         .order_by(trial.c.participant_id, trial.c.plan_index)
     ).all()
     rows, placement = [], {}
@@ -261,7 +267,7 @@ def step_chunks(
         select(*plain, *vectors, func.coalesce(step.c.condition, trial.c.condition).label("condition"))
         .join(trial, trial.c.id == step.c.trial_id)
         .join(s.participant, s.participant.c.id == trial.c.participant_id)
-        .where(s.participant.c.study_id == study_id)
+        .where(_of_study(s.participant, study_id))
         .order_by(step.c.trial_id, step.c.t)
         .execution_options(yield_per=chunk_size)
     )
@@ -287,19 +293,21 @@ def _predictions(
     s: Schema,
     study_id: int,
     placement: Mapping[int, Mapping[str, Any]],
-    orders: Mapping[int, Sequence[str]],
 ) -> pd.DataFrame:
-    """Predictions; ``block`` is the position of the prediction's condition in the participant's order."""
+    """Predictions, placed by their trial row: ``block`` is the trial's (empty: predictions come before any block).
+
+    The condition's place in the participant's order is ``participants.condition_order``; the measures
+    call it ``position``.
+    """
     pr, p = s.prediction, s.participant
-    query = select(pr).join(p, p.c.id == pr.c.participant_id).where(p.c.study_id == study_id).order_by(pr.c.id)
+    query = select(pr).join(p, p.c.id == pr.c.participant_id).where(_of_study(p, study_id)).order_by(pr.c.id)
     rows = []
     for r in conn.execute(query):
         where = placement.get(r.trial_id, {}) if r.trial_id is not None else {}
         rows.append(
-            {k: where.get(k) for k in ("plan_index", "trial_number", "layout_index")}
+            {k: where.get(k) for k in ("plan_index", "trial_number", "layout_index", "block")}
             | {c: getattr(r, c) for c in ("participant_id", "trial_id", "condition", "steps_ahead", "error")}
             | {"prediction_id": r.id, "created_at": r.created_at}
-            | {"block": _index(orders.get(r.participant_id, ()), r.condition)}
             | _one(r.state_shown, STATE, "shown_")
             | _one(r.user_command, AXES, "user_command_")
             | _one(r.clicked, AXES, "clicked_")
@@ -308,13 +316,9 @@ def _predictions(
     return _rows("predictions", rows)
 
 
-def _index(order: Sequence[str], condition: str | None) -> int | None:
-    return order.index(condition) if condition in order else None
-
-
 def _answers(conn: Connection, s: Schema, study_id: int) -> pd.DataFrame:
     a, p = s.answer, s.participant
-    query = select(a).join(p, p.c.id == a.c.participant_id).where(p.c.study_id == study_id).order_by(a.c.id)
+    query = select(a).join(p, p.c.id == a.c.participant_id).where(_of_study(p, study_id)).order_by(a.c.id)
     rows = []
     for r in conn.execute(query):
         name, _, block = r.questionnaire.partition(":")  # "after_block:1" or "final"
@@ -327,7 +331,7 @@ def _answers(conn: Connection, s: Schema, study_id: int) -> pd.DataFrame:
 
 def _events(conn: Connection, s: Schema, study_id: int) -> pd.DataFrame:
     e, p = s.event, s.participant
-    mine = select(p.c.id).where(p.c.study_id == study_id)
+    mine = select(p.c.id).where(_of_study(p, study_id))
     query = select(e).where(e.c.participant_id.in_(mine) | e.c.participant_id.is_(None)).order_by(e.c.at, e.c.id)
     rows = []
     for r in conn.execute(query):
@@ -352,15 +356,10 @@ def frames(
     s, study = Schema.of(conn), _study(conn, study_id)
     participants, plans = _participants(conn, s, study, Plans(study.definition_yaml))
     trials, placement = _trials(conn, s, study.id, plans)
-    orders = {
-        int(pid): order.split(",")
-        for pid, order in zip(participants["participant_id"], participants["condition_order"], strict=True)
-        if isinstance(order, str)
-    }
     return {
         "participants": participants,
         "trials": trials,
-        "predictions": _predictions(conn, s, study.id, placement, orders),
+        "predictions": _predictions(conn, s, study.id, placement),
         "answers": _answers(conn, s, study.id),
         "events": _events(conn, s, study.id),
         "steps": step_chunks(conn, study.id, placement, chunk_size),  # last: it streams while being written

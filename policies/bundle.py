@@ -6,7 +6,7 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -25,9 +25,29 @@ GOAL_RELATIVE = ((1.0, 0.0, -1.0, 0.0), (0.0, 1.0, 0.0, -1.0), (0.0, 0.0, 1.0, 0
 """[x, y, gx, gy] -> [x - gx, y - gy, gx, gy]: d compares where the robot is *relative to its goal*."""
 GOAL_WEIGHT = 0.5
 """Weight of the absolute goal in d, after standardising: it only breaks ties between similar offsets."""
-DEFAULT_PROJECTION = ProjectionConfig(
-    metric="l1", weights=(1.0, 1.0, GOAL_WEIGHT, GOAL_WEIGHT), transform=GOAL_RELATIVE
-)
+
+ProjectionName = Literal["raw-l1", "goal-relative"]
+PROJECTIONS: dict[ProjectionName, ProjectionConfig] = {
+    # The paper's d, as the authors' code computes it: plain L1 on the raw state, every coordinate in metres.
+    "raw-l1": ProjectionConfig(metric="l1", standardise=False),
+    "goal-relative": ProjectionConfig(
+        metric="l1", weights=(1.0, 1.0, GOAL_WEIGHT, GOAL_WEIGHT), transform=GOAL_RELATIVE
+    ),
+}
+DEFAULT_PROJECTION_NAME: ProjectionName = "raw-l1"
+"""The paper's: goal-relative was not better across seeds and subgoal distances (README, Figure 1)."""
+DEFAULT_PROJECTION = PROJECTIONS[DEFAULT_PROJECTION_NAME]
+
+
+def projection_named(name: str) -> ProjectionConfig:
+    if name not in PROJECTIONS:
+        raise ArtefactError(f"unknown projection {name!r}; expected one of {', '.join(PROJECTIONS)}")
+    return PROJECTIONS[name]  # type: ignore[index]
+
+
+def independent_of(name: ProjectionName) -> ProjectionName:
+    """The distance the other projection uses: what an expectation error that is not circular builds W on."""
+    return "goal-relative" if name == "raw-l1" else "raw-l1"
 
 
 @dataclass
@@ -38,6 +58,8 @@ class Bundle:
     svdd: DeepSVDD
     knn_threshold: float
     projection: ProjectionConfig = DEFAULT_PROJECTION
+    seed: int = 0
+    """The training seed of the policy (and of its D and detector)."""
     projector: Projector = field(init=False)
 
     def __post_init__(self) -> None:
@@ -46,7 +68,12 @@ class Bundle:
                 raise ArtefactError(
                     f"{name} of variant {self.variant!r} has state dimension {dim}, the policy {self.actor.state_dim}"
                 )
-        self.projector = Projector(self.history.states, self.projection)
+        self.projector = self.project_onto(self.history, self.projection)
+
+    @staticmethod
+    def project_onto(history: History, projection: ProjectionConfig) -> Projector:
+        """The projection onto ``history`` (all of D, or what one participant watched)."""
+        return Projector(history.states, projection, episode=history.episode)
 
     def detector(self, kind: DetectorKind = "deep-svdd") -> OODDetector:
         if kind == "deep-svdd":
@@ -55,8 +82,8 @@ class Bundle:
             # Calibrated at fit time on held-out episodes: D's own states would all score 0 here.
             if np.isnan(self.knn_threshold):
                 raise ArtefactError(
-                    f"the kNN threshold of {self.variant!r} was calibrated for another projection; "
-                    f"run `ioda fit-ood --variant {self.variant}`"
+                    f"the kNN threshold of {self.variant!r} seed {self.seed} was calibrated for another projection; "
+                    f"run `ioda fit-ood --variant {self.variant} --policy-seeds {self.seed}`"
                 )
             return KNNDetector(self.projector, threshold=self.knn_threshold, quantile=self.svdd.quantile)
         raise ArtefactError(f"unknown detector {kind!r}; expected one of {', '.join(DETECTORS)}")
@@ -77,19 +104,27 @@ def load_actor(path: Path) -> NumpyActor:
         raise ArtefactError(f"cannot load policy checkpoint {path}: {exc}") from exc
 
 
-def load_bundle(variant: str, root: Path = ARTEFACTS_DIR, projection: ProjectionConfig = DEFAULT_PROJECTION) -> Bundle:
-    """Load every artefact of a variant, each verified against the manifest."""
+def load_bundle(
+    variant: str, root: Path = ARTEFACTS_DIR, projection: ProjectionConfig = DEFAULT_PROJECTION, seed: int = 0
+) -> Bundle:
+    """Load every artefact of a variant's training seed (seed 0: the study's), each verified against the manifest."""
     v = check_variant(variant)
     manifest = Manifest(root)
-    actor = load_actor(manifest.verified(v, "policy"))
-    history = History.load(manifest.verified(v, "history"))
-    svdd = DeepSVDD.load(manifest.verified(v, "detector"))
-    detector = manifest.entry(v, "detector")
-    knn_threshold = float(detector["knn_threshold"])
-    if _jsonable(dataclasses.asdict(projection)) != detector.get("projection"):
-        # The kNN threshold is a distance in the projection's metric: another metric makes it meaningless.
-        knn_threshold = float("nan")
-    return Bundle(v, actor, history, svdd, knn_threshold, projection)
+    actor = load_actor(manifest.verified(v, "policy", seed))
+    history = History.load(manifest.verified(v, "history", seed))
+    svdd = DeepSVDD.load(manifest.verified(v, "detector", seed))
+    threshold = knn_threshold(manifest.entry(v, "detector", seed), projection)
+    return Bundle(v, actor, history, svdd, threshold, projection, seed)
+
+
+def knn_threshold(detector: dict[str, Any], projection: ProjectionConfig) -> float:
+    """The kNN threshold calibrated for ``projection``, NaN if none was: it is a distance in that metric."""
+    wanted = _jsonable(dataclasses.asdict(projection))
+    by_name: dict[str, float] = detector.get("knn_thresholds", {})
+    for name, config in PROJECTIONS.items():
+        if _jsonable(dataclasses.asdict(config)) == wanted and name in by_name:
+            return float(by_name[name])
+    return float(detector["knn_threshold"]) if wanted == detector.get("projection") else float("nan")
 
 
 def _jsonable(value: object) -> object:

@@ -52,6 +52,15 @@ class History:
         edges = np.concatenate([[0], bounds, [len(self.episode)]])
         return [slice(int(a), int(b)) for a, b in pairwise(edges)]
 
+    def reached_goal(self) -> np.ndarray:
+        """Per episode, in recorded order: did its last step end within the goal tolerance?
+
+        D keeps the rollouts that did not (the policy stalled beside its goal until the time limit):
+        the user watched those too.
+        """
+        last = self.next_states[[s.stop - 1 for s in self.episode_slices()]]
+        return task.reached(last[:, :2], last[:, 2:], task.SPEC.goal_tolerance)
+
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(

@@ -46,7 +46,10 @@ def minkowski(a: np.ndarray, b: np.ndarray, metric: Metric) -> np.ndarray:
 class Projector:
     """Nearest-state search over a history's states in the configured metric."""
 
-    def __init__(self, states: np.ndarray, config: ProjectionConfig = ProjectionConfig()) -> None:
+    def __init__(
+        self, states: np.ndarray, config: ProjectionConfig = ProjectionConfig(), episode: np.ndarray | None = None
+    ) -> None:
+        """``episode`` (optional) names the rollout of each state, in recorded order, for :meth:`successor`."""
         states = np.asarray(states, dtype=np.float64)
         if states.ndim != 2 or len(states) == 0:
             raise ValueError("the history must hold at least one state of shape (n, d)")
@@ -61,8 +64,11 @@ class Projector:
             raise ValueError(f"projection weights have {weights.size} entries for states of dimension {d}")
         features = states @ matrix.T
         std = features.std(axis=0) if config.standardise else np.ones(d)
+        if episode is not None and len(episode) != len(states):
+            raise ValueError(f"{len(episode)} episode ids for {len(states)} states of D")
         self.config = config
         self.states = states
+        self.episode = None if episode is None else np.asarray(episode)
         scale = weights / np.where(std > 1e-12, std, 1.0)
         # One matrix maps a state to the tree's coordinates: transform, then per-feature scale.
         self.embedding = (matrix * scale[:, None]).T
@@ -81,6 +87,22 @@ class Projector:
     def embed(self, states: np.ndarray) -> np.ndarray:
         """States in the tree's coordinates, where d is the plain Minkowski distance."""
         return np.asarray(states, dtype=np.float64) @ self.embedding
+
+    def nearest_k(self, states: np.ndarray, k: int) -> np.ndarray:
+        """Indices into D of the ``k`` nearest states (fewer if D is smaller), shape (n, k), nearest first."""
+        k = min(k, len(self.states))
+        _, idx = self.tree.query(self.embed(np.atleast_2d(states)), k=k, p=self.p)
+        return np.asarray(idx).reshape(-1, k)
+
+    def successor(self, idx: np.ndarray) -> np.ndarray:
+        """The next recorded state of the same rollout for each index into D, -1 where there is none."""
+        if self.episode is None:
+            raise ValueError("this projection was built without the rollout of each state of D")
+        idx = np.asarray(idx)
+        nxt = idx + 1
+        ok = (idx >= 0) & (nxt < len(self.states))
+        ok[ok] = self.episode[nxt[ok]] == self.episode[idx[ok]]
+        return np.where(ok, nxt, -1)
 
     def project(self, states: np.ndarray) -> np.ndarray:
         """The imagined states: members of D, one per query."""

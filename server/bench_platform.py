@@ -41,16 +41,19 @@ class HeadlessParticipant:
     token: str
     http: httpx.Client
     scene: RawViserClient | None = None
+    finished: bool = False
+    """Set once the session reached its end (the soak then sends the next participant)."""
 
     @classmethod
     def join(cls, base: str, slug: str) -> HeadlessParticipant:
         # One connection pool per participant for the whole run, like a browser tab's.
         http = httpx.Client(base_url=base, follow_redirects=False, timeout=30)
-        response = http.get(f"/join/{slug}")
+        http.get(f"/join/{slug}")  # remembers the study; the seat comes with consent
+        response = http.post("/api/session/consent")
         token = response.cookies.get("ioda_token") or http.cookies.get("ioda_token")
         if not token:
             http.close()
-            raise RuntimeError(f"join gave no token (HTTP {response.status_code})")
+            raise RuntimeError(f"consent gave no token (HTTP {response.status_code}: {response.text[:200]})")
         http.headers["X-Participant-Token"] = token
         participant = cls(base, token, http)
         participant.pass_pages()
@@ -76,6 +79,9 @@ class HeadlessParticipant:
             offset = state["offset"]
             if state["phase"] in ("consent", "instructions"):
                 self.pass_pages()
+            elif state["phase"] in ("done", "ended"):
+                self.finished = True
+                return
 
     def run(self, stop: threading.Event) -> None:
         ws_base = self.base.replace("http://", "ws://")
@@ -85,13 +91,54 @@ class HeadlessParticipant:
         threading.Thread(target=self.follow, args=(stop,), daemon=True).start()
         rng = np.random.default_rng(abs(hash(self.token)) % 2**32)
         try:
-            while not stop.is_set():
+            while not stop.is_set() and not self.finished:
                 control.send(json.dumps({"value": float(np.clip(rng.normal(0, 0.7), -1, 1))}))
                 stop.wait(1.0 / COMMAND_CHANGES_HZ)
         finally:
             control.close()
             self.scene.close()
             self.http.close()
+
+
+def watch(base: str, admin_token: str, participant_ids: list[int]) -> list[RawViserClient]:
+    """Console viewers, one per participant: signed in to the console, each watching one participant live."""
+    http = httpx.Client(base_url=base, follow_redirects=False, timeout=30)
+    http.post("/console/sign-in", data={"token": admin_token})
+    cookie = http.cookies.get("ioda_console")
+    if not cookie:
+        raise PlatformBenchError("the console refused the benchmark's admin token")
+    ws_base = base.replace("http://", "ws://")
+    viewers = []
+    for pid in participant_ids:
+        ticket = http.get("/console/api/tickets", params={"participant": pid}).json()["ticket"]
+        viewers.append(
+            RawViserClient(f"{ws_base}/console/scene/ws", ticket, f"ioda_console={cookie}", record=False)
+        )
+    http.close()
+    return viewers
+
+
+def _participant_ids(database_url: str, tokens: list[str]) -> list[int]:
+    engine = create_engine(database_url)
+    with engine.connect() as conn:
+        rows = conn.execute(_query("SELECT token, id FROM participant WHERE token IN :tokens"), {"tokens": tokens})
+        found = {token: pid for token, pid in rows}
+    engine.dispose()
+    return [int(found[t]) for t in tokens]
+
+
+def _window(database_url: str, tokens: list[str], seconds: float) -> dict[str, float]:
+    since = time.time()
+    time.sleep(seconds)
+    gaps = step_intervals(database_url, since, tokens) * 1000
+    return {
+        "participants": len(tokens),
+        "steps": len(gaps),
+        "interval_ms_p50": float(np.median(gaps)) if len(gaps) else float("nan"),
+        "interval_ms_p99": float(np.percentile(gaps, 99)) if len(gaps) else float("nan"),
+        "interval_ms_max": float(gaps.max()) if len(gaps) else float("nan"),
+        "steps_per_s": len(gaps) / seconds,
+    }
 
 
 _THEIRS = "JOIN participant p ON p.id = t.participant_id WHERE p.token IN :tokens AND t.kind = 'teleop'"
@@ -104,6 +151,11 @@ def _query(sql: str) -> TextClause:
 
 def step_intervals(database_url: str, since: float, tokens: list[str]) -> np.ndarray:
     """Seconds between consecutive logged steps of the participants' teleop trials, after ``since``."""
+    return timed_intervals(database_url, since, tokens)[:, 1]
+
+
+def timed_intervals(database_url: str, since: float, tokens: list[str]) -> np.ndarray:
+    """(when, seconds since the trial's previous step) of every teleop step after ``since``: shape (n, 2)."""
     engine = create_engine(database_url)
     with engine.connect() as conn:
         rows = conn.execute(
@@ -111,7 +163,7 @@ def step_intervals(database_url: str, since: float, tokens: list[str]) -> np.nda
             {"tokens": tokens},
         ).all()
     engine.dispose()
-    gaps: list[float] = []
+    gaps: list[tuple[float, float]] = []
     last: dict[int, float] = {}
     for trial_id, at in rows:
         when = at if isinstance(at, dt.datetime) else dt.datetime.fromisoformat(str(at))  # SQLite returns text
@@ -119,9 +171,9 @@ def step_intervals(database_url: str, since: float, tokens: list[str]) -> np.nda
         if stamp < since:
             continue
         if trial_id in last:
-            gaps.append(stamp - last[trial_id])
+            gaps.append((stamp, stamp - last[trial_id]))
         last[trial_id] = stamp
-    return np.array(gaps)
+    return np.array(gaps).reshape(-1, 2)
 
 
 def _wait_in_teleop(database_url: str, tokens: list[str], timeout: float = 120.0) -> None:
@@ -139,7 +191,11 @@ def _wait_in_teleop(database_url: str, tokens: list[str], timeout: float = 120.0
         engine.dispose()
 
 
-def run_level(base: str, database_url: str, participants: int, seconds: float) -> dict[str, float]:
+def run_level(
+    base: str, database_url: str, participants: int, seconds: float, watchers: int = 0, admin_token: str = ""
+) -> list[dict[str, float]]:
+    """One level: a window of ``seconds`` with no one watching, and with ``watchers`` > 0 a second one, in the same
+    process with the same participants, while that many console viewers each watch one of them live."""
     people = [HeadlessParticipant.join(base, "load-test") for _ in range(participants)]
     tokens = [p.token for p in people]
     stop = threading.Event()
@@ -150,24 +206,21 @@ def run_level(base: str, database_url: str, participants: int, seconds: float) -
     # only once every participant is steering, so the window holds N participants in teleop throughout.
     _wait_in_teleop(database_url, tokens)
     time.sleep(1.0)
-    since = time.time()
-    time.sleep(seconds)
+    results = [{**_window(database_url, tokens, seconds), "watchers": 0}]
+    if watchers:
+        viewers = watch(base, admin_token, _participant_ids(database_url, tokens)[:watchers])
+        time.sleep(1.0)  # their scenes are built: the window measures watching, not connecting
+        results.append({**_window(database_url, tokens, seconds), "watchers": len(viewers)})
+        for viewer in viewers:
+            viewer.close()
     stop.set()
     for t in threads:
         t.join(10)
-    gaps = step_intervals(database_url, since, tokens) * 1000
-    return {
-        "participants": participants,
-        "steps": len(gaps),
-        "interval_ms_p50": float(np.median(gaps)) if len(gaps) else float("nan"),
-        "interval_ms_p99": float(np.percentile(gaps, 99)) if len(gaps) else float("nan"),
-        "interval_ms_max": float(gaps.max()) if len(gaps) else float("nan"),
-        "steps_per_s": len(gaps) / seconds,
-    }
+    return results
 
 
 def bench_platform(
-    levels: list[int], seconds: float, database_url: str | None = None, instances: int = 1
+    levels: list[int], seconds: float, database_url: str | None = None, instances: int = 1, watchers: int = 0
 ) -> list[dict[str, float]]:
     """Fresh server processes (and, by default, a fresh SQLite file) per level of concurrency.
 
@@ -192,7 +245,7 @@ def bench_platform(
             if instances > 1:
                 assert nginx is not None
                 base = running.enter_context(nginx_proxy([s.url.removeprefix("http://") for s in servers], nginx))
-            results.append({**run_level(base, url, n, seconds), "instances": instances})
+            results += [{**r, "instances": instances} for r in run_level(base, url, n, seconds, watchers, token)]
     return results
 
 

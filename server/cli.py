@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 VARIANTS = ("exit-penalty", "return-first")
-CONDITIONS = ("naive", "ioda", "always-project")
+CONDITIONS = ("naive", "ioda", "always-project", "ioda-mean", "ioda-follow")
+PROJECTIONS = ("raw-l1", "goal-relative")  # policies.bundle.PROJECTIONS, repeated so --help needs no numpy
 EXIT_USAGE = 2
 SVDD_EPOCHS = 200  # policies.ood.SVDDConfig.epochs; repeated here so --help needs no torch import
 
@@ -49,47 +50,61 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def cmd_rollouts(args: argparse.Namespace) -> None:
+    from policies.evaluate import Seeds, parse_seeds
     from policies.pipeline import record_rollouts
 
+    wanted = parse_seeds(args.policy_seeds) if args.policy_seeds else None
     for variant in args.variant or VARIANTS:
-        _emit({"variant": variant, **record_rollouts(variant, episodes=args.episodes, seed=args.seed)}, args.json)
+        for n in Seeds().check(variant, wanted):
+            info = record_rollouts(variant, episodes=args.episodes, seed=args.seed, policy_seed=n)
+            _emit({"variant": variant, **info}, args.json)
 
 
 def cmd_fit_ood(args: argparse.Namespace) -> None:
+    from policies.evaluate import Seeds, parse_seeds
     from policies.ood import SVDDConfig
     from policies.pipeline import fit_ood
 
+    wanted = parse_seeds(args.policy_seeds) if args.policy_seeds else None
     for variant in args.variant or VARIANTS:
-        info = fit_ood(variant, SVDDConfig(epochs=args.epochs, seed=args.seed), quantile=args.quantile)
-        _emit({"variant": variant, **{k: v for k, v in info.items() if not isinstance(v, dict)}}, args.json)
+        for n in Seeds().check(variant, wanted):
+            config = SVDDConfig(epochs=args.epochs, seed=args.seed)
+            info = fit_ood(variant, config, quantile=args.quantile, policy_seed=n)
+            flat = {k: v for k, v in info.items() if not isinstance(v, dict)}
+            _emit({"variant": variant, "policy_seed": n, **flat}, args.json)
 
 
 def cmd_simulate(args: argparse.Namespace) -> None:
-    from policies.bundle import load_bundle
+    from policies.bundle import DEFAULT_PROJECTION_NAME
+    from policies.evaluate import Run, Seeds, describe, evaluate, parse_seeds
     from policies.layouts import figure1_layouts
-    from policies.partition import Partition
-    from policies.simulate import Expectation, simulate
-    from policies.users import ScriptedUser, UserConfig
+    from policies.users import UserConfig
 
-    bundle = load_bundle(args.variant)
-    user = ScriptedUser(UserConfig(tremor_std=args.tremor, lag_steps=args.lag, seed=args.seed))
-    result = simulate(
-        bundle.controller(args.condition, detector=args.detector),
-        bundle.variant,
-        figure1_layouts(args.episodes, seed=args.seed, beyond=tuple(args.beyond)),
-        user,
-        Partition(),
-        Expectation(bundle.history, bundle.projector),
-    )
-    _emit({"condition": args.condition, "variant": args.variant, **result.summary()}, args.json)
+    run = Run(args.variant, args.condition, args.projection or DEFAULT_PROJECTION_NAME, args.detector)
+    layouts = figure1_layouts(args.episodes, seed=args.seed, beyond=tuple(args.beyond))
+    user = UserConfig(tremor_std=args.tremor, lag_steps=args.lag, seed=args.seed)
+    seeds = parse_seeds(args.policy_seeds) if args.policy_seeds else None
+    result = evaluate(Seeds(), run, seeds, layouts, user)
+    if args.json:
+        _emit(result, True)
+    else:
+        print("\n".join(describe(result)))
 
 
 def cmd_figure1(args: argparse.Namespace) -> None:
-    from analysis.figure1 import figure1
+    from analysis.figure1 import PANELS, figure1
+    from policies.evaluate import parse_seeds
 
-    summary = figure1(Path(args.out), episodes=args.episodes, seed=args.seed)
-    for key in ("ioda", "naive_exit_penalty", "naive_return_first"):
-        print(f"{key:>20}: success {summary[key]['success_rate']:.1%} over {summary[key]['episodes']} tasks")
+    seeds = parse_seeds(args.policy_seeds) if args.policy_seeds else None
+    summary = figure1(Path(args.out), episodes=args.episodes, seed=args.seed, policy_seeds=seeds)
+    if args.json:
+        _emit(summary, True)
+        return
+    for panel in PANELS:
+        entry = summary[panel.key]
+        low, high = entry["ci95"]["success_rate"]
+        per_seed = ", ".join(f"{s}: {v['success_rate']:.1%}" for s, v in entry["per_seed"].items())
+        print(f"{panel.key:>20}: success {entry['success_rate']:.1%} [{low:.1%}, {high:.1%}] (seeds {per_seed})")
     print(f"wrote {Path(args.out) / 'figure1.png'} and {Path(args.out) / 'figure1.json'}")
 
 
@@ -165,12 +180,50 @@ def cmd_simulate_study(args: argparse.Namespace) -> None:
     )
 
 
+def cmd_feasibility(args: argparse.Namespace) -> None:
+    from server.headless import study_source
+    from study.definition import load_study
+    from study.feasibility import feasibility
+
+    try:
+        definition = load_study(study_source(args.study))
+    except FileNotFoundError as exc:
+        raise CliError(str(exc)) from exc
+    table = feasibility(definition, participants=args.participants, seed=args.seed)
+    if args.json:
+        _emit(
+            {
+                "study": definition.slug,
+                "robot_speed_mps": definition.pace.robot_speed,
+                "participants_per_model": args.participants,
+                "success": {
+                    m: {c: vars(cell) | {"rate": cell.rate} for c, cell in row.items()} for m, row in table.items()
+                },
+            },
+            True,
+        )
+        return
+    conditions = definition.conditions
+    print(
+        f"{definition.slug}: {definition.pace.robot_speed:g} m/s at {definition.control_rate_hz} Hz, "
+        f"{args.participants} scripted participant(s) per user model; success = every subgoal, then the goal"
+    )
+    width = max(len(m) for m in table) + 2
+    print(f"{'user model':<{width}}" + "".join(f"{c:>22}" for c in conditions))
+    for model, row in table.items():
+        cells = (f"{row[c].successes}/{row[c].trials} ({row[c].rate:.0%})" for c in conditions)
+        print(f"{model:<{width}}" + "".join(f"{cell:>22}" for cell in cells))
+
+
 def cmd_bench_platform(args: argparse.Namespace) -> None:
     from server.bench_platform import PlatformBenchError, bench_platform
 
     levels = [int(n) for n in args.participants.split(",")]
+    if args.soak_minutes:
+        _soak(levels, args)
+        return
     try:
-        results = bench_platform(levels, args.seconds, args.db, args.instances)
+        results = bench_platform(levels, args.seconds, args.db, args.instances, args.watchers)
     except PlatformBenchError as exc:
         raise CliError(str(exc)) from exc
     holding = [r["participants"] for r in results if r["interval_ms_p99"] <= args.p99_limit_ms]
@@ -184,34 +237,129 @@ def cmd_bench_platform(args: argparse.Namespace) -> None:
         return
     for r in results:
         print(
-            f"{r['participants']:>4} participants: step interval p50 {r['interval_ms_p50']:.1f} ms, "
+            f"{r['participants']:>4} participants, {r.get('watchers', 0)} watching: "
+            f"step interval p50 {r['interval_ms_p50']:.1f} ms, "
             f"p99 {r['interval_ms_p99']:.1f} ms, max {r['interval_ms_max']:.0f} ms, "
             f"{r['steps_per_s']:.0f} steps/s logged"
         )
     print(f"largest level holding p99 <= {args.p99_limit_ms} ms: {summary['max_participants_holding']}")
 
 
+def _study_names(name: str | None) -> tuple[str | None, tuple[str, ...]]:
+    """A study argument as every command reads it: a slug, or a study file / shipped study (``demo``) and its slug."""
+    from server.headless import study_slug
+
+    slug = study_slug(name) if name is not None else None
+    return name, (slug,) if slug is not None and slug != name else ()
+
+
+def _pilot(pilot: str) -> tuple[str | None, Path | None]:
+    """``--pilot``/``--export``-style input: an export (a zip or a folder on disk), else a database URL."""
+    path = Path(pilot)
+    return (None, path) if path.suffix == ".zip" or path.is_dir() else (pilot, None)
+
+
+def _soak(levels: list[int], args: argparse.Namespace) -> None:
+    from server.bench_soak import soak
+
+    if len(levels) != 1 or args.instances != 1:
+        raise CliError("--soak-minutes runs one level (--participants N) on one instance")
+    result = soak(levels[0], args.soak_minutes, args.db)
+    if args.json:
+        _emit(result, True)
+        return
+    print(
+        f"{result['participants']} participants for {result['minutes']:g} min "
+        f"({result['participants_finished']} finished the study): RSS {result['rss_mib_start']:.0f} MiB after "
+        f"minute 1, {result['rss_mib_middle']:.0f} in the middle, {result['rss_mib_end']:.0f} at the end "
+        f"({result['rss_growth_pct_after_minute_1']:+.1f}%); live sessions at the end {result['live_sessions_at_end']}"
+    )
+    for m in result["per_minute"]:
+        print(
+            f"  minute {m['minute']:>3}: p99 {m['interval_ms_p99']:.1f} ms, max {m['interval_ms_max']:.0f} ms, "
+            f"{m['steps']} steps, writer backlog up to {m['writer_pending_max']:.0f}"
+        )
+
+
 def cmd_analyze(args: argparse.Namespace) -> None:
     from analysis.analyze import AnalysisError, analyze
     from server.settings import DatabaseSettings
 
-    url = args.db or DatabaseSettings().database_url  # no admin token needed to read
+    if args.export is None and args.study is None:
+        raise CliError("give --study (a slug, or a study file or shipped study such as 'demo'), or --export FILE")
+    name, aliases = _study_names(args.study)
+    url = None if args.export else args.db or DatabaseSettings().database_url  # no admin token needed to read
     out = Path(args.out)
     try:
-        result = analyze(url, args.study, out, metric=args.metric)
+        result = analyze(url, name, out, metric=args.metric, export=args.export and Path(args.export), aliases=aliases)
     except AnalysisError as exc:
         raise CliError(str(exc)) from exc
     per = result.summary["per_condition"]
-    summary: dict[str, Any] = {
-        "study": result.study["slug"],
-        "participants": result.summary["n_participants"],
-        **{f"success {c}": per[c]["success_pooled"]["rate"] for c in result.conditions},
-        "report": str(result.report),
-        "seconds": round(result.seconds, 2),
-    }
+    summary: dict[str, Any] = {"study": result.study["slug"], "participants": result.summary["n_participants"]}
+    for c in result.conditions:
+        pooled = per[c]["success_pooled"]
+        lo, hi = pooled["wilson_ci95"]
+        shown = f"{pooled['rate']:.3g} [{lo:.3g}, {hi:.3g}]" if pooled["rate"] is not None else "–"
+        summary[f"success {c}"] = shown if not args.json else pooled
+    summary |= {"report": str(result.report), "seconds": round(result.seconds, 2)}
     _emit(summary | ({"problems": result.problems} if args.json else {}), args.json)
     if result.problems:  # what could be computed is written; the rest is one line and exit code 2
         raise CliError(f"{'; '.join(result.problems)} (the rest is in {out})")
+
+
+def cmd_power(args: argparse.Namespace) -> None:
+    from analysis.analyze import AnalysisError, load_source, run_pilot
+    from analysis.power import PowerError, power, write
+
+    name, aliases = _study_names(args.study)
+    db, export = _pilot(args.pilot)
+    try:
+        source = load_source(db, name, export=export, aliases=aliases)
+        plan, conditions, trials, predictions, measures = run_pilot(source, args.metric)
+        result = power(plan, conditions, trials, predictions, measures, args.n, args.replicates, args.seed)
+    except (AnalysisError, PowerError) as exc:
+        raise CliError(str(exc)) from exc
+    paths = write(result | {"pilot": source.where, "study": source.study["slug"]}, Path(args.out))
+    if args.json:
+        _emit(result | {k: str(v) for k, v in paths.items()}, True)
+        return
+    print(
+        f"power of the planned contrasts of {source.study['slug']} ({source.where}), {args.replicates} studies per n:"
+    )
+    print(f"{'contrast':<48} {'test':<9} " + " ".join(f"{n:>5}" for n in result["sizes"]))
+    for c in result["contrasts"]:
+        print(f"{c['contrast']:<48} {c['test']:<9} " + " ".join(f"{p['power']:>5.2f}" for p in c["power"]))
+    if result["not_simulated"]:
+        print(f"not simulated (planned correlations): {', '.join(result['not_simulated'])}")
+    print(f"wrote {paths['figure']} and {paths['json']}")
+
+
+def cmd_bench_models(args: argparse.Namespace) -> None:
+    from analysis.montecarlo import false_positive_rates
+    from analysis.simulation import Components
+
+    components = Components(args.participant_var, args.pc_var, args.layout_var, args.residual_var)
+    result = false_positive_rates(args.participants, args.replicates, components, alpha=args.alpha, seed=args.seed)
+    if args.json:
+        _emit(result, True)
+        return
+    print(
+        f"false-positive rate of '{result['contrast']}' at alpha {args.alpha}, n = {args.participants}, "
+        f"{args.replicates} null studies, participant × condition variance {args.pc_var} (seed {args.seed}):"
+    )
+    for r in result["rates"]:
+        print(f"  {r['false_positive_rate']:.3f} ± {r['se']:.3f}  {r['structure']}")
+    print(f"{result['seconds']} s")
+
+
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(n) for n in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be comma-separated integers, got {text!r}") from None
+    if not sizes or min(sizes) < 3:
+        raise argparse.ArgumentTypeError(f"every n must be at least 3, got {text!r}")
+    return sizes
 
 
 def _positive(text: str) -> int:
@@ -234,15 +382,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("train", cmd_train, "Train a SAC policy for one variant and record it in the manifest.")
     p.add_argument("--variant", required=True, choices=VARIANTS)
     p.add_argument("--timesteps", type=_positive, default=60_000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="training seed: 0 is the study's policy, others get seed-N/")
 
     p = add("rollouts", cmd_rollouts, "Record the rollout history D (autonomous rollouts) of each policy.")
     p.add_argument("--variant", action="append", choices=VARIANTS, help="default: every variant")
+    p.add_argument("--policy-seeds", help="training seeds, comma-separated (default: every trained one)")
     p.add_argument("--episodes", type=_positive, default=1000)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1, help="seed of the rollouts' starts and goals")
 
     p = add("fit-ood", cmd_fit_ood, "Fit the Deep SVDD detector on D and calibrate the thresholds.")
     p.add_argument("--variant", action="append", choices=VARIANTS, help="default: every variant")
+    p.add_argument("--policy-seeds", help="training seeds, comma-separated (default: every trained one)")
     p.add_argument("--quantile", type=float, default=0.99, help="threshold quantile of held-out scores")
     p.add_argument("--epochs", type=_positive, default=SVDD_EPOCHS)
     p.add_argument("--seed", type=int, default=0)
@@ -253,6 +403,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--detector", choices=("deep-svdd", "knn"), default="deep-svdd")
+    p.add_argument("--projection", choices=PROJECTIONS, default=None, help="IODA's d (default: the shipped default)")
+    p.add_argument("--policy-seeds", help="training seeds, comma-separated (default: every shipped one)")
     p.add_argument("--tremor", type=float, default=0.0, help="std of the user's tremor (action units)")
     p.add_argument("--lag", type=int, default=0, help="the user's reaction lag in control ticks")
     p.add_argument(
@@ -264,10 +416,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="how far beyond the workspace edge the subgoals lie",
     )
 
-    p = add("figure1", cmd_figure1, "Reproduce the paper's Figure 1 (PNG + JSON).")
-    p.add_argument("--out", required=True)
+    p = add("figure1", cmd_figure1, "Reproduce the paper's Figure 1 on every policy seed (PNG + JSON).")
+    p.add_argument("--out", default="out/figure1", help="output folder (default: out/figure1)")
     p.add_argument("--episodes", type=_positive, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the layouts and the user")
+    p.add_argument("--policy-seeds", help="training seeds, comma-separated (default: every shipped one)")
 
     p = add("serve", cmd_serve, "Run the study platform: FastAPI and the viser scene, one public origin.")
     p.add_argument("--study", action="append", help="a study YAML file (repeatable); default: the demo study")
@@ -283,6 +436,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--db", help="SQLAlchemy URL (default: DATABASE_URL, else the embedded SQLite file)")
     p.add_argument("--seed", type=int, default=0)
 
+    p = add("feasibility", cmd_feasibility, "Can people do the study? Success per user model and condition.")
+    p.add_argument("--study", required=True, help="a study YAML file, or the slug of a shipped study")
+    p.add_argument("--participants", type=_positive, default=4, help="scripted participants per user model")
+    p.add_argument("--seed", type=int, default=0)
+
     p = add("bench-platform", cmd_bench_platform, "Concurrent headless participants in teleop through the server.")
     p.add_argument("--participants", default="10,25,50", help="comma-separated concurrency levels")
     p.add_argument("--seconds", type=float, default=20.0, help="teleop time measured per level")
@@ -291,12 +449,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--instances", type=_positive, default=1, help="app processes on the one database, behind nginx (as in compose)"
     )
+    p.add_argument(
+        "--watchers",
+        type=int,
+        default=0,
+        help="after the plain window, a second one while N console viewers watch N participants live",
+    )
+    p.add_argument(
+        "--soak-minutes",
+        type=float,
+        default=0.0,
+        help="a soak instead: --participants N in the study at once (each leaving replaced) for this long",
+    )
 
     p = add("analyze", cmd_analyze, "Analyse a study: tidy tables, measures, statistics, figures and report.html.")
-    p.add_argument("--study", required=True, help="the study's slug")
-    p.add_argument("--out", required=True, help="output folder (created; its files are overwritten)")
-    p.add_argument("--db", help="SQLAlchemy URL (default: DATABASE_URL, else the embedded SQLite file)")
+    p.add_argument("--study", help="the study's slug, or its YAML file or shipped name (demo); optional with --export")
+    p.add_argument("--out", required=True, help="output folder (replaced as a whole by a successful run)")
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--db", help="SQLAlchemy URL (default: DATABASE_URL, else the embedded SQLite file)")
+    source.add_argument("--export", help="an admin export zip (or its unzipped folder) instead of the database")
     p.add_argument("--metric", choices=("l1", "l2", "linf"), default="l1", help="d of the prediction error")
+
+    p = add("power", cmd_power, "Power of the planned contrasts over a range of n, simulated from a pilot.")
+    p.add_argument("--pilot", required=True, help="the pilot: a SQLAlchemy URL, or an export zip or folder")
+    p.add_argument("--study", required=True, help="the study's slug, or its YAML file or shipped name (demo)")
+    p.add_argument("--n", type=_sizes, default=[6, 12, 18, 24, 30, 36, 48, 60], help="comma-separated sample sizes")
+    p.add_argument("--replicates", type=_positive, default=200, help="simulated studies per n")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="out/power", help="folder for power.png and power.json")
+    p.add_argument("--metric", choices=("l1", "l2", "linf"), default="l1", help="d of the prediction error")
+
+    p = add("bench-models", cmd_bench_models, "Monte Carlo false-positive rates of the mixed models' condition test.")
+    p.add_argument("--participants", type=_positive, default=18)
+    p.add_argument("--replicates", type=_positive, default=400)
+    p.add_argument("--pc-var", type=float, default=0.2, help="participant × condition variance")
+    p.add_argument("--participant-var", type=float, default=0.5)
+    p.add_argument("--layout-var", type=float, default=0.1)
+    p.add_argument("--residual-var", type=float, default=1.0)
+    p.add_argument("--alpha", type=float, default=0.05)
+    p.add_argument("--seed", type=int, default=0)
 
     p = add("bench", cmd_bench, "Benchmark the IODA decision and batched simulation.")
     p.add_argument("--variant", choices=VARIANTS, default="exit-penalty")

@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import Depends, Header, HTTPException, Request, status
 
+from server.api.arrival import ARRIVAL_COOKIE
 from server.platform import Platform
 from server.settings import Settings
 
@@ -41,6 +42,11 @@ def require_admin(settings: SettingsDep, authorization: Annotated[str | None, He
 AdminDep = Depends(require_admin)
 
 
+def participant_token_of(request: Request) -> str | None:
+    """The caller's participant token, if any: the ``X-Participant-Token`` header (scripts), else the cookie."""
+    return request.headers.get("x-participant-token") or request.cookies.get(TOKEN_COOKIE) or None
+
+
 def participant_token(request: Request, x_participant_token: Annotated[str | None, Header()] = None) -> str:
     """The caller's participant token: the join cookie, or an ``X-Participant-Token`` header (scripts)."""
     token = x_participant_token or request.cookies.get(TOKEN_COOKIE)
@@ -50,3 +56,16 @@ def participant_token(request: Request, x_participant_token: Annotated[str | Non
 
 
 TokenDep = Annotated[str, Depends(participant_token)]
+
+
+def consented_token(request: Request, x_participant_token: Annotated[str | None, Header()] = None) -> str:
+    """As :func:`participant_token`, but a visitor at consent (a join link's cookie, no participant yet) gets 409."""
+    token = x_participant_token or request.cookies.get(TOKEN_COOKIE)
+    if token:
+        return token
+    if request.cookies.get(ARRIVAL_COOKIE):
+        raise HTTPException(status.HTTP_409_CONFLICT, "this needs a participant: give consent first")
+    raise HTTPException(status.HTTP_401_UNAUTHORIZED, "no participant token: open the study's join link first")
+
+
+ConsentedTokenDep = Annotated[str, Depends(consented_token)]

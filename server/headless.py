@@ -44,6 +44,17 @@ def study_source(study: str) -> str:
     raise FileNotFoundError(f"no study file or shipped study named {study!r}")
 
 
+def study_slug(study: str) -> str | None:
+    """The slug that ``study`` names as :func:`study_source` reads it (``demo`` -> ``steering-demo``), or None
+    when it names no file or shipped study (it may still be a slug in a database)."""
+    from study.definition import StudyDefinitionError, load_study
+
+    try:
+        return load_study(study_source(study)).slug
+    except (FileNotFoundError, StudyDefinitionError):
+        return None
+
+
 def simulate_study(
     url: str,
     source: str,

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from sqlalchemy import Engine, select, update
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from server.db import crud
@@ -59,17 +60,28 @@ class LiveSession:
     client_id: str | None = None
     """The scene connection that currently owns the participant (the newest tab)."""
     command: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    """The participant's latest command per axis, from the slider, the hold buttons or the keyboard."""
+    """The participant's latest command per axis, from the slider or the keyboard (one control state)."""
+    keys: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """What the keys held on the page say per axis: a trial starts from it, so a key held into a trial steers."""
+    from_keys: bool = False
+    """Whether the keys (not the slider) set ``command`` last: the slider then shows what they command."""
     touched_at: float = 0.0
     """``time.monotonic()`` when ``last_seen_at`` was last written for this participant."""
+    used_at: float = field(default_factory=time.monotonic)
+    """``time.monotonic()`` of the last request, key or scene that used the session: idle ones are let go."""
 
-    def set_command(self, value: float, axis: int) -> None:
+    def set_command(self, value: float, axis: int, *, from_keys: bool = False) -> None:
         self.command[axis] = float(np.clip(value, -1.0, 1.0))
+        self.from_keys = from_keys
+        if from_keys:
+            self.keys[axis] = self.command[axis]
 
 
 class Platform:
-    def __init__(self, engine: Engine, writer: RecordWriter) -> None:
+    def __init__(self, engine: Engine, writer: RecordWriter, *, touch_every_s: float = 60.0) -> None:
         self.engine = engine
+        self.touch_every_s = touch_every_s
+        """How often a page's poll writes ``last_seen_at`` (well within the idle time that abandons a seat)."""
         self.sessions = session_factory(engine)
         self.writer = writer
         self.store = DbSessionStore(self.sessions, writer)
@@ -77,6 +89,21 @@ class Platform:
         self._live: dict[int, LiveSession] = {}
         self._tokens: dict[str, int] = {}
         self._lock = threading.Lock()
+        self._db_checked = (-1e9, True)  # (when, whether the database answered)
+
+    def database_answers(self, every_s: float = 1.0) -> bool:
+        """Whether the database answers a trivial query (asked at most every ``every_s``; readiness polls often)."""
+        now = time.monotonic()
+        if now - self._db_checked[0] < every_s:
+            return self._db_checked[1]
+        try:
+            with self.engine.connect() as conn:
+                conn.exec_driver_sql("SELECT 1")
+            ok = True
+        except SQLAlchemyError:
+            ok = False
+        self._db_checked = (now, ok)
+        return ok
 
     # -- studies -------------------------------------------------------------------------------
     def install_study(self, source: str) -> StudyRuntime:
@@ -108,7 +135,7 @@ class Platform:
         with self._lock:
             runtime = self._studies.get(definition.slug)
             if runtime is None:
-                task = StudyTask.load(definition.policy_variant, definition.user_axes)
+                task = StudyTask.of(definition)
                 runtime = self._studies[definition.slug] = StudyRuntime(study_id, definition, task)
             return runtime
 
@@ -144,6 +171,17 @@ class Platform:
             except crud.ParticipantExistsError as exc:
                 raise PlatformError(str(exc), 409) from exc
 
+    def prolific_joined(self, slug: str, pid: str) -> bool:
+        """Whether this Prolific id already consented to the study (read only: a join link takes no seat)."""
+        runtime = self.study(slug)
+        with self.sessions() as s:
+            found = s.scalar(
+                select(ParticipantRow.id).where(
+                    ParticipantRow.study_id == runtime.id, ParticipantRow.prolific_pid == pid
+                )
+            )
+        return found is not None
+
     def participant_row(self, s: Session, token: str) -> ParticipantRow:
         row = crud.get_participant_by_token(session=s, token=token) if token else None
         if row is None or row.status == "withdrawn":
@@ -151,6 +189,18 @@ class Platform:
         if row.status == "abandoned":
             raise PlatformError("this study session expired after a long pause; its place went to someone else", 410)
         return row
+
+    def evict_idle(self, idle_s: float) -> list[int]:
+        """Let go of the sessions nobody has used for ``idle_s`` and that have no scene open: a study day's
+        participants come and go, and memory must not keep them all. Everything is in the database, so a
+        participant who comes back is loaded (and resumed) again."""
+        now = time.monotonic()
+        with self._lock:
+            idle = [pid for pid, e in self._live.items() if e.client_id is None and now - e.used_at > idle_s]
+            for pid in idle:
+                entry = self._live.pop(pid)
+                self._tokens.pop(entry.token, None)
+        return idle
 
     def sweep_abandoned(self, idle: dt.timedelta) -> list[int]:
         """Abandon active participants idle for ``idle`` with no scene open; their seats reopen."""
@@ -179,7 +229,10 @@ class Platform:
         """The participant's session if it is loaded here: memory only, never the database."""
         with self._lock:
             pid = self._tokens.get(token)
-            return self._live.get(pid) if pid is not None else None
+            entry = self._live.get(pid) if pid is not None else None
+        if entry is not None:
+            entry.used_at = time.monotonic()
+        return entry
 
     def _entry(self, token: str) -> LiveSession:
         known = self._loaded(token)  # the hot path (a command per key press) never touches the database
@@ -212,23 +265,23 @@ class Platform:
         entry = self._loaded(token)
         return None if entry is None else entry.session.offset
 
-    def set_command(self, token: str, value: float, *, axis: str | None = None) -> None:
+    def set_command(self, token: str, value: float, *, axis: str | None = None, from_keys: bool = False) -> None:
         """The participant's control input (slider, keyboard); the running trial reads it at its next tick."""
         entry = self._entry(token)
         axes = entry.session.task.partition.user_axes
         name = axis or axes[0]
         if name not in axes:
             raise PlatformError(f"the participant does not control axis {name!r}", 422)
-        entry.set_command(value, ("x", "y").index(name))
+        entry.set_command(value, ("x", "y").index(name), from_keys=from_keys)
 
-    def touch(self, token: str, every_s: float = 60.0) -> None:
-        """Record that the participant is still there (a page poll), at most once a minute."""
+    def touch(self, token: str) -> None:
+        """Record that the participant is still there (a page poll), at most every ``touch_every_s``."""
         try:
             entry = self._entry(token)
         except PlatformError:
             return  # an ended session has nothing left to keep alive
         now = time.monotonic()
-        if now - entry.touched_at < every_s:
+        if now - entry.touched_at < self.touch_every_s:
             return
         entry.touched_at = now
         with self.sessions() as s:
@@ -239,6 +292,20 @@ class Platform:
                 .values(last_seen_at=utcnow())
             )
             s.commit()
+
+    def withdrawn_elsewhere(self) -> list[int]:
+        """Participants live here whose row is gone or withdrawn: another instance withdrew them."""
+        with self._lock:
+            live = list(self._live)
+        if not live:
+            return []
+        with self.sessions() as s:
+            kept = set(
+                s.scalars(
+                    select(ParticipantRow.id).where(ParticipantRow.id.in_(live), ParticipantRow.status != "withdrawn")
+                )
+            )
+        return [pid for pid in live if pid not in kept]
 
     def live_sessions(self) -> list[LiveSession]:
         with self._lock:

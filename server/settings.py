@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import secrets
 from typing import Any, ClassVar
+from urllib.parse import urlsplit
 
 from pydantic import (
     AliasChoices,
@@ -161,10 +162,41 @@ class Settings(DatabaseSettings):
     """A participant idle this long, with no scene open, is abandoned and their counterbalancing seat is
     offered to the next arrival (`IODA_ABANDON_AFTER_MINUTES`)."""
 
+    sweep_every_s: float = Field(default=60.0, gt=0, le=3600)
+    """How often idle participants are looked for (`IODA_SWEEP_EVERY_S`)."""
+
+    console_session_hours: float = Field(default=8.0, gt=0, le=336)
+    """How long a sign-in to the experimenter's console lasts (`IODA_CONSOLE_SESSION_HOURS`): a study day."""
+
+    console_stuck_after_s: float = Field(default=300.0, gt=0)
+    """A connected participant whose step has not moved on for this long stands out on the console's progress
+    page (`IODA_CONSOLE_STUCK_AFTER_S`)."""
+
+    console_signin_delay_s: float = Field(default=1.0, ge=0, le=30)
+    """A wrong admin token on the console's sign-in is answered after this many seconds, against guessing
+    (`IODA_CONSOLE_SIGNIN_DELAY_S`)."""
+
+    console_dir: str = Field(default="./var/console", min_length=1)
+    """Where the console keeps the exports and backups loaded into it and the analyses it runs (`IODA_CONSOLE_DIR`,
+    relative to the working directory)."""
+
     writer: WriterSettings = Field(default_factory=WriterSettings)
     """Step writer tuning (`IODA_WRITER__FLUSH_INTERVAL_MS`, `IODA_WRITER__BATCH_SIZE`, `IODA_WRITER__MAX_PENDING`)."""
 
     _admin_token_generated: bool = PrivateAttr(default=False)
+    _loopback_origins: bool = PrivateAttr(default=False)
+
+    @property
+    def origins(self) -> frozenset[str]:
+        """The browser origins the scene's websockets accept: the public URL's, and its loopback spellings when
+        the URL was derived from a local bind address (``localhost``, ``127.0.0.1``, ``[::1]``)."""
+        assert self.public_url is not None
+        parts = urlsplit(self.public_url)
+        found = {f"{parts.scheme}://{parts.netloc}".lower()}
+        if self._loopback_origins:
+            port = f":{self.http_port}"
+            found |= {f"http://{name}{port}" for name in ("localhost", "127.0.0.1", "[::1]")}
+        return frozenset(found)
 
     @property
     def admin_token_generated(self) -> bool:
@@ -178,6 +210,7 @@ class Settings(DatabaseSettings):
         self._check_admin_token()
         if self.public_url is None:
             self.public_url = _default_public_url(self.host, self.http_port)
+            self._loopback_origins = True  # no public URL given: a browser on this machine may say localhost
         else:
             self.public_url = self.public_url.strip().rstrip("/")
             if not self.public_url.startswith(("http://", "https://")):

@@ -70,15 +70,17 @@ class DbSessionStore:
                 else:
                     return OpenTrial(row.id)
             trial_id, outcome = found.id, found.outcome
-        if kind != "teleop":
+        if kind == "prediction" and outcome is not None:
+            with self.sessions() as s:
+                clicked = s.scalars(select(Prediction.clicked).where(Prediction.trial_id == trial_id)).first()
+            return OpenTrial(trial_id, outcome=outcome, clicked=clicked)
+        if kind not in ("teleop", "practice"):
             return OpenTrial(trial_id, outcome=outcome)
         self.steps.flush()  # resume from what is durable, never from a step still in the buffer
         with self.sessions() as s:
             states = s.scalars(select(Step.next_state).where(Step.trial_id == trial_id).order_by(Step.t)).all()
-        if not states:
-            return OpenTrial(trial_id)
-        positions = np.array([st[:2] for st in states], dtype=float)
-        return OpenTrial(trial_id, positions, list(states[-1]))
+        positions = np.array([st[:2] for st in states], dtype=float).reshape(-1, 2)
+        return OpenTrial(trial_id, positions, outcome)
 
     @staticmethod
     def _find(s: Session, participant_id: int, plan_index: int, kind: str) -> Trial | None:
@@ -88,12 +90,12 @@ class DbSessionStore:
             )
         ).one_or_none()
 
-    def close_trial(self, trial_id: int, outcome: str) -> None:
+    def close_trial(self, trial_id: int, outcome: str, *, steering_s: float | None = None) -> None:
         with self.sessions() as s:
             begin_write(s)
             row = s.get(Trial, trial_id)
             if row is not None:
-                row.outcome, row.ended_at = outcome, utcnow()
+                row.outcome, row.ended_at, row.steering_s = outcome, utcnow(), steering_s
             s.commit()
 
     def record_prediction(self, participant_id: int, trial_id: int, values: dict[str, Any]) -> None:

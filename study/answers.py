@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from study.definition import TLX_MAX, TLX_MIN, TLX_STEP, LikertItem, Question, TextItem, TlxSubscale
+from study.text import TextError, check_text
 
 
 class AnswerError(ValueError):
@@ -31,6 +32,10 @@ def check_answers(questions: Sequence[Question], given: Mapping[str, object]) ->
         value = given.get(q.id)
         if isinstance(q, TextItem):
             text = "" if value is None else str(value)
+            try:
+                check_text(text, q.id)
+            except TextError as exc:
+                raise AnswerError(str(exc)) from None
             if len(text) > q.max_length:
                 raise AnswerError(f"{q.id}: answer is {len(text)} characters, at most {q.max_length} allowed")
             out.append(Answer(q.id, text, None))

@@ -33,8 +33,11 @@ from pydantic import (
     model_validator,
 )
 
-Condition = Literal["naive", "ioda", "always-project"]
+from study.analysis_plan import AnalysisPlan, plan_problems
+
+Condition = Literal["naive", "ioda", "always-project", "ioda-mean", "ioda-follow"]
 CONDITIONS: tuple[Condition, ...] = ("naive", "ioda", "always-project")
+"""The paper's conditions, the demo's; a study may list the ``ioda-…`` variants beyond the paper too."""
 PolicyVariant = Literal["exit-penalty", "return-first"]
 Axis = Literal["x", "y"]
 AXES: tuple[Axis, ...] = ("x", "y")
@@ -44,6 +47,10 @@ WORKSPACE = 1.0
 ARENA = 2.0
 """Half-width of the square the robot can reach; every coordinate must lie in it."""
 TLX_MIN, TLX_MAX, TLX_STEP = 0, 100, 5
+TRAINED_STEP = 0.05
+"""Metres per control tick at full command that the shipped policies were trained with (``SPEC.max_step``)."""
+STEP_BOUNDS = (0.005, 0.1)
+"""Metres per tick a study's pace may give: below, the robot crawls; above, it jumps (policy and detector saw 0.05)."""
 
 # The raw NASA-TLX wording of Hart & Staveland (1988): subscale -> (title, question).
 TLX_SUBSCALES: dict[TlxSubscaleName, tuple[str, str]] = {
@@ -133,7 +140,9 @@ class Familiarisation(_Model):
     seed: int = Field(0, ge=0)
     """Seed from which the rollouts' starts and goals are drawn (the same for every participant)."""
     playback_speed: float = Field(1.0, gt=0.0, le=10.0)
-    """Multiple of real time at which rollouts are animated."""
+    """Multiple of the study's pace at which rollouts are animated (1.0: as fast as the robot moves when steered)."""
+    min_steps: int = Field(10, ge=1, le=150)
+    """Only rollouts of D at least this many steps long are drawn: one that starts at its goal shows nothing."""
     show_trails: bool = True
     """Whether the robot leaves a trail of where it went."""
 
@@ -144,6 +153,18 @@ class Layout(_Model):
     start: Point
     goal: Goal
     subgoals: tuple[Point, ...] = ()
+
+
+class PracticeTrial(Layout):
+    """A short free-steering try before the first recorded block: logged as practice, never analysed.
+
+    The robot's policy drives its axes as in the familiarisation rollouts (no imagined states), and the
+    whole layout lies inside the workspace, so the practice shows nothing the participant has not seen.
+    """
+
+    start: Annotated[Point, AfterValidator(_inside_workspace)]
+    subgoals: tuple[Annotated[Point, AfterValidator(_inside_workspace)], ...] = ()
+    time_limit_s: float = Field(15.0, gt=0.0, le=120.0)
 
 
 class PredictionTrial(Layout):
@@ -164,6 +185,32 @@ class Teleop(_Model):
     trials: tuple[Layout, ...] = Field(min_length=1)
     time_limit_s: float = Field(30.0, gt=0.0, le=600.0)
     countdown_s: float = Field(3.0, ge=0.0, le=30.0)
+    practice: PracticeTrial | None = None
+    """A practice try of the controls after the teleop instructions, before the first block."""
+
+
+class Pace(_Model):
+    """How fast the task runs. The control rate stays the study's; the robot's speed sets the distance per tick."""
+
+    robot_speed: float = Field(1.0, ge=0.1, le=2.0, allow_inf_nan=False)
+    """Metres per second at full command, on every axis: the participant's and the policy's alike."""
+
+
+Word = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=40)]
+
+
+class Vocabulary(_Model):
+    """The words every page, the panel and the scene use for the task's things (one vocabulary throughout)."""
+
+    subgoal: Word = "checkpoint"
+    """What a subgoal is called ("checkpoint"); numbered in the scene when a layout has several."""
+    subgoals: Word | None = None
+    """Its plural; default: the singular plus "s"."""
+    goal: Word = "goal"
+
+    @property
+    def subgoal_plural(self) -> str:
+        return self.subgoals or f"{self.subgoal}s"
 
 
 class LikertItem(_Model):
@@ -175,6 +222,8 @@ class LikertItem(_Model):
     points: Literal[5, 7] = 7
     low: Text = "Strongly disagree"
     high: Text = "Strongly agree"
+    reverse: bool = False
+    """Reverse-coded (agreeing means less of the construct): scored ``points + 1 − answer`` in composite scales."""
 
 
 class NasaTlxItem(_Model):
@@ -286,10 +335,14 @@ class StudyDefinition(_Model):
     predictions: tuple[PredictionTrial, ...] = ()
     teleop: Teleop
     control_rate_hz: int = Field(20, ge=1, le=60)
+    pace: Pace = Pace()
+    vocabulary: Vocabulary = Vocabulary()
     questionnaires: Questionnaires = Questionnaires()
     consent: Text
     instructions: Instructions
     completion: Completion
+    analysis: AnalysisPlan | None = None
+    """The hypotheses the analysis tests first (see :mod:`study.analysis_plan`); without it all is exploratory."""
 
     @model_validator(mode="after")
     def _cross_check(self) -> StudyDefinition:
@@ -300,9 +353,24 @@ class StudyDefinition(_Model):
             if set(trial.user_command) != set(self.user_axes):
                 want = ", ".join(self.user_axes)
                 problems.append((("predictions", i, "user_command"), f"needs exactly the user axes ({want})"))
+        lo, hi = STEP_BOUNDS
+        if not lo <= self.step_length <= hi:
+            problems.append(
+                (
+                    ("pace", "robot_speed"),
+                    f"{self.pace.robot_speed:g} m/s at {self.control_rate_hz} Hz is {self.step_length:.4g} m a tick; "
+                    f"keep it within {lo:g}-{hi:g} m (the policies were trained at {TRAINED_STEP:g})",
+                )
+            )
+        problems += [(("analysis", *loc), msg) for loc, msg in plan_problems(self)]
         if problems:
             raise _Located(problems)
         return self
+
+    @property
+    def step_length(self) -> float:
+        """Metres the robot moves per control tick at full command, from the study's pace."""
+        return self.pace.robot_speed / self.control_rate_hz
 
     def to_yaml(self) -> str:
         """The normalised definition (defaults filled in) as YAML that :func:`load_study` reads back."""
@@ -342,6 +410,8 @@ def load_study(source: str | os.PathLike[str] | Mapping[str, Any]) -> StudyDefin
             raise StudyDefinitionError([(where, f"malformed YAML: {exc.problem or exc}")], name) from None
         except yaml.YAMLError as exc:
             raise StudyDefinitionError([("<yaml>", f"malformed YAML: {exc}")], name) from None
+        except RecursionError:  # "[[[[…": PyYAML's composer recurses once per level of nesting
+            raise StudyDefinitionError([("<yaml>", "malformed YAML: nested too deeply")], name) from None
     else:
         data = source
     if not isinstance(data, Mapping):

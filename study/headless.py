@@ -29,6 +29,12 @@ class ScriptedParticipantConfig:
     """Std of the predicted click around W's prediction (world units)."""
     tremor_std: float = 0.1
     lag_steps: int = 2
+    reaction_ms: float | None = None
+    """A reaction time in milliseconds; when set, it replaces ``lag_steps`` at the study's control rate."""
+    keys: bool = False
+    """Steer with bang-bang keys (full left, nothing, full right) as a person on a keyboard does, not a slider."""
+    dead_band: float = 0.05
+    """With ``keys``: no key is held while the remaining distance is within this (metres)."""
     by_condition: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
     """Overrides of the fields above under one condition, e.g. ``{"naive": {"lag_steps": 10, "click_noise": 0.3}}``:
     a simulated study with a known effect of its own, on top of the one the controllers make."""
@@ -48,8 +54,19 @@ def expected_position(
     pos = np.asarray(start, float).copy()
     for _ in range(steps):
         _, idx = projector.nearest(np.concatenate([pos, goal]))
-        pos = task_math.move(pos, session.task.partition.combine(command, history.actions[int(idx)]))
+        action = session.task.partition.combine(command, history.actions[int(idx)])
+        pos = task_math.move(pos, action, session.task.spec)
     return pos
+
+
+def scripted_user(session: ParticipantSession, config: ScriptedParticipantConfig) -> ScriptedUser:
+    """The participant's steering, at the study's pace and control rate."""
+    hz = session.definition.control_rate_hz
+    lag = config.lag_steps if config.reaction_ms is None else UserConfig.lag_for(config.reaction_ms, hz)
+    user = UserConfig(
+        tremor_std=config.tremor_std, lag_steps=lag, keys=config.keys, dead_band=config.dead_band, seed=config.seed
+    )
+    return ScriptedUser(user, session.task.spec)
 
 
 def skip_to(session: ParticipantSession, phase: str) -> None:
@@ -62,6 +79,13 @@ def skip_to(session: ParticipantSession, phase: str) -> None:
             session.submit_prediction([0.0, 0.0])
         elif current in ("consent", "instructions"):
             session.accept()
+        elif current in ("practice", "teleop"):  # left alone until its time is up
+            trial = session.start_teleop()
+            while not trial.done:
+                session.store.steps.submit(trial.tick(np.zeros(2))[0])
+            session.finish_teleop(trial)
+        elif current in ("questionnaire", "final_questionnaire"):
+            session.submit_answers(scripted_answers(session, 0.5, np.random.default_rng(0)))
         else:
             raise ValueError(f"skip_to({phase!r}) cannot skip a {current} step")
 
@@ -88,7 +112,7 @@ def run_participant(session: ParticipantSession, config: ScriptedParticipantConf
         own = config.under(condition)
         key = condition if own is not config else None
         if key not in users:
-            users[key] = ScriptedUser(UserConfig(tremor_std=own.tremor_std, lag_steps=own.lag_steps, seed=config.seed))
+            users[key] = scripted_user(session, own)
         return users[key]
 
     block_results: dict[int, list[bool]] = {}
@@ -108,6 +132,12 @@ def run_participant(session: ParticipantSession, config: ScriptedParticipantConf
                 prompt.trial.steps_ahead,
             )
             session.submit_prediction(guess + rng.normal(0, config.under(session.step.condition).click_noise, 2))
+        elif phase == "practice":
+            trial = session.start_teleop()
+            user = user_for(None)
+            user.reset()
+            drive_teleop(trial, user, session.store.steps)
+            session.finish_teleop(trial)
         elif phase == "teleop":
             block = session.step.block or 0
             user = user_for(session.step.condition)

@@ -40,10 +40,9 @@ class MemoryStore:
         for tid, row in self.trials.items():
             if (row["participant_id"], row["plan_index"], row["kind"]) == (participant_id, plan_index, kind):
                 steps = sorted((r for r in self.steps.records if r.trial_id == tid), key=lambda r: r.t)
-                if not steps:
-                    return OpenTrial(tid, outcome=row["outcome"])
-                pos = np.array([r.next_state[:2] for r in steps])
-                return OpenTrial(tid, pos, steps[-1].next_state)
+                pos = np.array([r.next_state[:2] for r in steps], dtype=float).reshape(-1, 2)
+                clicked = next((p["clicked"] for p in self.predictions if p["trial_id"] == tid), None)
+                return OpenTrial(tid, pos, row["outcome"], clicked)
         tid = len(self.trials) + 1
         self.trials[tid] = {
             "participant_id": participant_id,
@@ -56,8 +55,8 @@ class MemoryStore:
         }
         return OpenTrial(tid)
 
-    def close_trial(self, trial_id: int, outcome: str) -> None:
-        self.trials[trial_id]["outcome"] = outcome
+    def close_trial(self, trial_id: int, outcome: str, *, steering_s: float | None = None) -> None:
+        self.trials[trial_id] |= {"outcome": outcome, "steering_s": steering_s}
 
     def record_prediction(self, participant_id: int, trial_id: int, values: dict[str, Any]) -> None:
         self.predictions.append({"participant_id": participant_id, "trial_id": trial_id, **values})

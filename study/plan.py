@@ -5,16 +5,16 @@ browser flow and the headless runner walk the same list, and a participant's pla
 :class:`PlanPosition` ``(phase, index)`` that the database stores and a reload resumes from.
 
 Order: consent; then for each phase that has steps, its instructions followed by its steps
-(familiarisation rollouts, prediction trials, teleop blocks, each block followed by its
-questionnaire); then the final questionnaire and ``done``. Labels shown to the participant use
-blind labels only (see :mod:`study.design`), never condition names.
+(familiarisation rollouts, prediction trials, then the practice try if the study has one and the
+teleop blocks, each block followed by its questionnaire); then the final questionnaire and ``done``.
+Labels shown to the participant use blind labels only (see :mod:`study.design`), never condition names.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -30,18 +30,17 @@ from study.definition import (
 from study.design import labels_for_order
 
 Phase = Literal[
-    "consent", "instructions", "familiarisation", "prediction", "teleop", "questionnaire", "final_questionnaire", "done"
-]
-PHASES: tuple[Phase, ...] = (
     "consent",
     "instructions",
     "familiarisation",
     "prediction",
+    "practice",
     "teleop",
     "questionnaire",
     "final_questionnaire",
     "done",
-)
+]
+PHASES: tuple[Phase, ...] = get_args(Phase)
 InstructedPhase = Literal["familiarisation", "prediction", "teleop"]
 
 
@@ -75,6 +74,7 @@ class Rollout:
 
 
 Payload = ConsentPage | InstructionPage | Rollout | PredictionTrial | Layout | tuple[Item, ...] | Completion | None
+"""A practice step's payload is a :class:`~study.definition.PracticeTrial` (a Layout)."""
 
 
 @dataclass(frozen=True)
@@ -186,7 +186,7 @@ def build_plan(definition: StudyDefinition, condition_order: Sequence[Condition]
         rollout = Rollout(i, rollout_seed(fam.seed, i), fam.playback_speed, fam.show_trails)
         steps.append(
             PlanStep(
-                "familiarisation", i, None, None, None, f"Practice rollout {i + 1} of {fam.rollouts}", payload=rollout
+                "familiarisation", i, None, None, None, f"Rollout {i + 1} of {fam.rollouts}", payload=rollout
             )
         )
 
@@ -204,6 +204,9 @@ def build_plan(definition: StudyDefinition, condition_order: Sequence[Condition]
         steps.append(PlanStep("prediction", i, cond, None, labels[cond], progress, src, trial))
 
     instructions("teleop")
+    practice = definition.teleop.practice
+    if practice is not None:  # before the first block: no condition, never analysed
+        steps.append(PlanStep("practice", 0, None, None, None, "Practice try", None, practice))
     after_block = definition.questionnaires.after_block
     n_trials = len(definition.teleop.trials)
     for block, cond in enumerate(condition_order):

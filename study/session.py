@@ -15,7 +15,15 @@ import numpy as np
 
 from policies.envs import SPEC
 from study.answers import Answer, check_answers
-from study.definition import Completion, Layout, PredictionTrial, Question, StudyDefinition, expand_items
+from study.definition import (
+    Completion,
+    Layout,
+    PracticeTrial,
+    PredictionTrial,
+    Question,
+    StudyDefinition,
+    expand_items,
+)
 from study.plan import PlanPosition, PlanStep, Rollout, build_plan
 from study.records import RecordSink, StepRecord
 from study.task import StudyTask
@@ -32,9 +40,11 @@ class OpenTrial:
 
     id: int
     positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    last_state: list[float] | None = None
+    """The robot's position after each logged step (a teleop or practice trial), in order."""
     outcome: str | None = None
     """Set when the trial was already closed (a reload after the click, before the step moved on)."""
+    clicked: list[float] | None = None
+    """A prediction answered before a reload: where the participant clicked."""
 
 
 class SessionStore(Protocol):
@@ -52,7 +62,7 @@ class SessionStore(Protocol):
         layout: dict[str, Any],
     ) -> OpenTrial: ...
 
-    def close_trial(self, trial_id: int, outcome: str) -> None: ...
+    def close_trial(self, trial_id: int, outcome: str, *, steering_s: float | None = None) -> None: ...
 
     def record_prediction(self, participant_id: int, trial_id: int, values: dict[str, Any]) -> None: ...
 
@@ -139,7 +149,7 @@ class ParticipantSession:
         """(episode id, states) of the rollout to watch now."""
         payload = self._expect("familiarisation").payload
         assert isinstance(payload, Rollout)
-        episode = self.task.episode_for(payload.seed)
+        episode = self.task.episode_for(payload.seed, self.definition.familiarisation.min_steps)
         return episode, self.task.rollout(episode)
 
     def finish_rollout(self) -> PlanStep:
@@ -183,6 +193,28 @@ class ParticipantSession:
         command = np.array([float(trial.user_command.get(a, 0.0)) for a in axes])  # type: ignore[call-overload]
         return PredictionPrompt(trial, command, step.label)
 
+    def _prediction_row(self, trial: PredictionTrial) -> OpenTrial:
+        step = self.step
+        return self.store.open_trial(
+            self.participant.id, self._offset, "prediction", step.condition, None, layout_dict(trial)
+        )
+
+    def _result(self, prompt: PredictionPrompt, click: np.ndarray) -> tuple[PredictionResult, np.ndarray]:
+        """The true outcome of the prompt under the step's condition, and the result for this click."""
+        trial = prompt.trial
+        controller = self.task.controller(self.step.condition or "naive", self.participant.watched)
+        outcome = self.task.outcome(controller, trial.start, trial.goal, prompt.command, trial.steps_ahead)
+        error = float(np.abs(outcome.final - click).sum())
+        return PredictionResult(outcome.path, click, error, trial.show_outcome), outcome.final
+
+    def answered_prediction(self) -> PredictionResult | None:
+        """The current prediction's result if it was clicked before a reload (its outcome is then shown again)."""
+        prompt = self.prediction()
+        row = self._prediction_row(prompt.trial)
+        if row.outcome is None or row.clicked is None:
+            return None
+        return self._result(prompt, np.asarray(row.clicked, float))[0]
+
     def submit_prediction(self, clicked: Sequence[float], *, advance: bool = True) -> PredictionResult:
         """Record the click and the true outcome; ``advance=False`` leaves the step for the caller to
         end with :meth:`advance` once the outcome has been shown (a reload before then shows it again)."""
@@ -190,68 +222,84 @@ class ParticipantSession:
         click = np.asarray(clicked, float)
         if click.shape != (2,) or not np.all(np.isfinite(click)) or np.any(np.abs(click) > SPEC.arena * 2):
             raise SessionError(f"a prediction is a point on the plane within ±{SPEC.arena * 2}, got {list(clicked)}")
-        step, trial = self.step, prompt.trial
-        controller = self.task.controller(step.condition or "naive", self.participant.watched)
-        outcome = self.task.outcome(controller, trial.start, trial.goal, prompt.command, trial.steps_ahead)
-        error = float(np.abs(outcome.final - click).sum())
-        row = self.store.open_trial(
-            self.participant.id, self._offset, "prediction", step.condition, None, layout_dict(trial)
-        )
+        trial = prompt.trial
+        row = self._prediction_row(trial)
         if row.outcome is not None:  # already answered before a reload: keep the first answer only
+            first = np.asarray(row.clicked, float) if row.clicked is not None else click
+            result = self._result(prompt, first)[0]
             if advance:
                 self.advance()
-            return PredictionResult(outcome.path, click, error, trial.show_outcome)
+            return result
+        result, final = self._result(prompt, click)
         self.store.record_prediction(
             self.participant.id,
             row.id,
             {
-                "condition": step.condition,
+                "condition": self.step.condition,
                 "state_shown": [*trial.start, *trial.goal],
                 "user_command": prompt.command.tolist(),
                 "steps_ahead": trial.steps_ahead,
                 "clicked": click.tolist(),
-                "true_outcome": outcome.final.tolist(),
-                "error": error,
+                "true_outcome": final.tolist(),
+                "error": result.error,
             },
         )
         self.store.close_trial(row.id, "predicted")
         if advance:
             self.advance()
-        return PredictionResult(outcome.path, click, error, trial.show_outcome)
+        return result
 
-    # -- teleop --------------------------------------------------------------------------------
+    # -- teleop (and the practice try, which runs the same way) ------------------------------------
     def start_teleop(self) -> TeleopTrial:
-        """The current teleop trial, resumed from its last logged step if it was started before."""
-        step = self._expect("teleop")
+        """The current teleop or practice trial, resumed from its last logged step if it was started before.
+
+        A trial that had already ended (the process stopped between its last step and the move to the next
+        step) comes back ended: it never runs past its time limit, whatever the moment of a crash.
+        """
+        step = self._expect("teleop", "practice")
         layout = step.payload
-        assert isinstance(layout, Layout) and step.condition is not None
+        assert isinstance(layout, Layout)
+        if isinstance(layout, PracticeTrial):  # the policy as in familiarisation; no condition is shown or logged
+            condition, policy, time_limit = None, "naive", layout.time_limit_s
+        else:
+            assert step.condition is not None
+            condition, policy, time_limit = step.condition, step.condition, self.definition.teleop.time_limit_s
         row = self.store.open_trial(
-            self.participant.id, self._offset, "teleop", step.condition, step.block, layout_dict(layout)
+            self.participant.id, self._offset, step.phase, condition, step.block, layout_dict(layout)
         )
         trial = TeleopTrial(
             trial_id=row.id,
-            condition=step.condition,
-            controller=self.task.controller(step.condition, self.participant.watched),
+            condition=condition,
+            controller=self.task.controller(policy, self.participant.watched),
             partition=self.task.partition,
             variant=self.task.variant,
             start=layout.start,
             goal=layout.goal,
             subgoals=layout.subgoals,
             control_hz=self.definition.control_rate_hz,
-            time_limit_s=self.definition.teleop.time_limit_s,
+            time_limit_s=time_limit,
+            spec=self.task.spec,
         )
-        if row.last_state is not None and len(row.positions):
+        if len(row.positions):
             subs = np.asarray(layout.subgoals, float).reshape(-1, 2)
             near = np.linalg.norm(row.positions[:, None, :] - subs[None], axis=2) <= SPEC.subgoal_tolerance
-            steps = np.linalg.norm(np.diff(np.vstack([layout.start, row.positions]), axis=0), axis=1).sum()
-            trial.resume(row.last_state, len(row.positions), near.any(axis=0).tolist(), float(steps))
+            trial.resume(row.positions, near.any(axis=0).tolist())
+        if row.outcome is not None:
+            trial.outcome, trial.closed = row.outcome, True  # type: ignore[assignment]
         return trial
 
-    def finish_teleop(self, trial: TeleopTrial) -> PlanStep:
-        self._expect("teleop")
+    def end_teleop(self, trial: TeleopTrial) -> None:
+        """Close the ended trial's row (outcome, time steered) at once: before any pause that shows the outcome."""
         if trial.outcome is None:
             raise SessionError("the teleop trial has not ended yet")
-        self.store.close_trial(trial.trial_id, trial.outcome)
+        if not trial.closed:
+            self.store.close_trial(trial.trial_id, trial.outcome, steering_s=trial.steering_s)
+            trial.closed = True
+
+    def finish_teleop(self, trial: TeleopTrial) -> PlanStep:
+        """Close the ended trial (if :meth:`end_teleop` has not) and move on."""
+        self._expect("teleop", "practice")
+        self.end_teleop(trial)
         return self.advance()
 
     # -- questionnaires ------------------------------------------------------------------------

@@ -8,17 +8,18 @@ SVDD, fitted on the full history, of which the watched rollouts are a sample.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
 
 from policies.bundle import Bundle, load_bundle
 from policies.controllers import Controller, make_controller
-from policies.envs import GoalNav2DVec
+from policies.envs import SPEC, GoalNav2DVec, TaskSpec
 from policies.history import History
 from policies.partition import Partition
 from policies.projection import Projector
+from study.definition import StudyDefinition
 
 
 @dataclass(frozen=True)
@@ -33,25 +34,45 @@ class Outcome:
 
 
 class StudyTask:
-    """One policy variant's artefacts, shared read-only by every participant of a study."""
+    """One policy variant's artefacts, shared read-only by every participant of a study, at the study's pace.
 
-    def __init__(self, bundle: Bundle, partition: Partition) -> None:
+    ``spec`` is the task as the study runs it: the trained geometry, with the distance per tick of the
+    study's pace (``StudyDefinition.step_length``).
+    """
+
+    def __init__(self, bundle: Bundle, partition: Partition, spec: TaskSpec = SPEC) -> None:
         self.bundle = bundle
         self.partition = partition
+        self.spec = spec
         self._slices = bundle.history.episode_slices()
         self._episode_ids = np.array([int(bundle.history.episode[s.start]) for s in self._slices])
+        self._lengths = np.array([s.stop - s.start for s in self._slices])
 
     @classmethod
-    def load(cls, variant: str, user_axes: Sequence[str]) -> StudyTask:
-        return cls(_bundle(variant), Partition.of(user_axes))
+    def load(cls, variant: str, user_axes: Sequence[str], step_length: float = SPEC.max_step) -> StudyTask:
+        spec = SPEC if step_length == SPEC.max_step else replace(SPEC, max_step=step_length)
+        return cls(_bundle(variant), Partition.of(user_axes), spec)
+
+    @classmethod
+    def of(cls, definition: StudyDefinition) -> StudyTask:
+        """The task of a study: its policy variant, the participant's axes and its pace."""
+        return cls.load(definition.policy_variant, definition.user_axes, definition.step_length)
+
+    @property
+    def playback_ticks(self) -> float:
+        """Study ticks one recorded step of D lasts at the study's pace (D was recorded at the trained step)."""
+        return SPEC.max_step / self.spec.max_step
 
     @property
     def variant(self) -> str:
         return self.bundle.variant
 
-    def episode_for(self, seed: int) -> int:
-        """The shipped episode that familiarisation rollout ``seed`` shows."""
-        return int(self._episode_ids[np.random.default_rng(seed).integers(len(self._episode_ids))])
+    def episode_for(self, seed: int, min_steps: int = 1) -> int:
+        """The shipped episode that familiarisation rollout ``seed`` shows, among those of ``min_steps`` or more."""
+        eligible = self._episode_ids[self._lengths >= min_steps]
+        if not len(eligible):
+            raise ValueError(f"no rollout in the history is {min_steps} steps long")
+        return int(eligible[np.random.default_rng(seed).integers(len(eligible))])
 
     def rollout(self, episode: int) -> np.ndarray:
         """The states of one shipped episode, plus its final state: (T+1, d)."""
@@ -66,7 +87,9 @@ class StudyTask:
 
     def controller(self, condition: str, episodes: Sequence[int]) -> Controller:
         """The condition's controller, projecting onto what this participant has seen."""
-        projector = Projector(self.seen_history(episodes).states, self.bundle.projection)
+        seen = self.seen_history(episodes)
+        # With each state's rollout: ioda-follow moves along the rollout it imagines.
+        projector = Projector(seen.states, self.bundle.projection, episode=seen.episode)
         return make_controller(condition, self.bundle.actor, self.bundle.svdd, projector)
 
     def outcome(
@@ -78,7 +101,7 @@ class StudyTask:
         steps: int,
     ) -> Outcome:
         """The true outcome of a prediction trial: ``steps`` ticks of u∘a from ``start``."""
-        env = GoalNav2DVec(self.bundle.variant, max_steps=None)  # type: ignore[arg-type]
+        env = GoalNav2DVec(self.bundle.variant, self.spec, max_steps=None)  # type: ignore[arg-type]
         obs = env.reset(np.array([start], float), np.array([goal], float), novel=True)
         path = [env.pos[0].copy()]
         for _ in range(steps):

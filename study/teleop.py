@@ -39,7 +39,7 @@ class TeleopTrial:
         self,
         *,
         trial_id: int,
-        condition: str,
+        condition: str | None,
         controller: Controller,
         partition: Partition,
         variant: str,
@@ -62,15 +62,37 @@ class TeleopTrial:
         self.obs = self.env.reset(np.array([start], float), np.array([goal], float), subs, novel=True)
         self.t = 0
         self.outcome: Outcome | None = None
+        self.closed = False
+        """Whether the trial's row has its outcome (the session closes it once, at once when it ends)."""
+        self.path_so_far = np.asarray(start, float).reshape(1, 2)
+        """Where the robot has been when the trial (re)starts: the start, and on resume every logged position."""
 
-    def resume(self, state: Sequence[float], t: int, reached: Sequence[bool], path_length: float = 0.0) -> None:
-        """Continue from the last logged step: its next state, step count and subgoals reached."""
-        self.env.pos[0] = np.asarray(state[:2], float)
+    def resume(self, positions: np.ndarray, reached: Sequence[bool]) -> None:
+        """Continue after the logged steps: ``positions`` is the robot's position after each, in order.
+
+        A trial whose log already reaches its time limit, or ends at the goal after every subgoal, is over:
+        it is never ticked again (no step past the limit, whatever the moment the process stopped).
+        """
+        positions = np.asarray(positions, float).reshape(-1, 2)
+        if not len(positions):
+            return
+        self.path_so_far = np.vstack([self.path_so_far[:1], positions])
+        self.env.pos[0] = positions[-1]
         self.env.reached[0] = np.asarray(reached, bool) | ~self.env.has_subgoal[0]
-        self.env.path_length[0] = path_length
-        self.env.t[0] = t
+        self.env.path_length[0] = float(np.linalg.norm(np.diff(self.path_so_far, axis=0), axis=1).sum())
+        self.env.t[0] = self.t = len(positions)
         self.obs = self.env.obs()
-        self.t = t
+        spec = self.env.spec
+        at_goal = bool(np.linalg.norm(positions[-1] - self.env.goal[0]) <= spec.goal_tolerance)
+        if at_goal and self.env.reached[0].all():
+            self.outcome = "success"
+        elif self.t >= self.max_steps:
+            self.outcome = "timeout"
+
+    @property
+    def steering_s(self) -> float:
+        """Seconds steered so far: the steps taken over the control rate (no countdown, no pause)."""
+        return self.t / self.control_hz
 
     @property
     def done(self) -> bool:

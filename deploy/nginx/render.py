@@ -29,7 +29,8 @@ from typing import NoReturn
 
 HERE = Path(__file__).resolve().parent
 TEMPLATE = HERE / "ioda.conf.template"
-PAUSED_PAGE = HERE / "ioda-paused.html"
+PAUSED_PAGE = HERE.parents[1] / "frontend_assets" / "pages" / "paused.html"
+"""The page nginx answers with while no instance does; the app shows the same one while its database is down."""
 SITE_FILE = "ioda.conf"
 EXIT_USAGE = 2
 
@@ -163,7 +164,7 @@ def write(config: ProxyConfig, out_dir: Path, served_from: str | Path | None = N
     out_dir.mkdir(parents=True, exist_ok=True)
     site = out_dir / SITE_FILE
     site.write_text(render_site(config, served_from or out_dir))
-    shutil.copyfile(PAUSED_PAGE, out_dir / PAUSED_PAGE.name)
+    shutil.copyfile(PAUSED_PAGE, out_dir / "ioda-paused.html")
     if main:
         (out_dir / "nginx.conf").write_text(render_main(site, out_dir))
     return site

@@ -6,7 +6,8 @@
   "use strict";
 
   const TOKEN_KEY = "viser-user:ioda-token"; // viser's localStorage namespace + the scene's key
-  const SCENE = new Set(["familiarisation", "prediction", "teleop"]);
+  const SCENE = new Set(["familiarisation", "prediction", "practice", "teleop"]);
+  const STEERING = new Set(["practice", "teleop"]);
   const FINAL = new Set(["done", "ended"]);
   // The scene advances its phases itself: the page long-polls, and the server answers as soon as the
   // session leaves the step shown. Elsewhere only another tab can move the session on.
@@ -86,28 +87,40 @@
   }
 
   // Teleop keys J / L go to /scene/control; viser's own camera keys are swallowed so the view stays put.
+  // `wanted` is what the held keys say; it is sent whenever it changes and again whenever the socket
+  // (re)opens, so a key pressed before the socket was ready, or held into a trial, still steers.
   let control = null;
-  let sent = 0;
+  let wanted = 0;
+  let sent = null;
   const held = new Set();
 
   function openControl() {
     const url = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/scene/control";
-    control = new WebSocket(url);
-    control.addEventListener("close", () => {
+    const socket = new WebSocket(url);
+    control = socket;
+    socket.addEventListener("open", () => { sent = null; flush(); });
+    socket.addEventListener("close", () => {
+      if (control !== socket) return;
       control = null;
-      if (shown.phase === "teleop") setTimeout(() => { if (!control && shown.phase === "teleop") openControl(); }, 1000);
+      sent = null;
+      setTimeout(() => { if (!control && STEERING.has(shown.phase)) openControl(); }, 1000);
     });
   }
 
   function updateControl() {
-    if (shown.phase === "teleop" && !control) openControl();
-    if (shown.phase !== "teleop" && control) { const c = control; control = null; c.close(); }
+    if (STEERING.has(shown.phase) && !control) openControl();
+    if (!STEERING.has(shown.phase) && control) { const c = control; control = null; c.close(); }
+  }
+
+  function flush() {
+    if (!control || control.readyState !== WebSocket.OPEN || wanted === sent) return;
+    control.send(JSON.stringify({ value: wanted }));
+    sent = wanted;
   }
 
   function send(value) {
-    if (value === sent) return;
-    sent = value;
-    if (control && control.readyState === WebSocket.OPEN) control.send(JSON.stringify({ value }));
+    wanted = value;
+    flush();
   }
 
   function onKey(event) {
@@ -119,10 +132,13 @@
       event.preventDefault();
       return;
     }
-    if ((key !== "j" && key !== "l") || shown.phase !== "teleop" || typing) return;
+    if ((key !== "j" && key !== "l") || !STEERING.has(shown.phase) || typing) return;
     event.preventDefault();
-    if (event.type === "keydown") { if (event.repeat) return; held.add(key); } else { held.delete(key); }
-    send((held.has("l") ? 1 : 0) - (held.has("j") ? 1 : 0));
+    // The key pressed last wins while it is held: rolling from J to L (L down before J is up) turns the robot
+    // at once, rather than stopping it for a tick as "both held = nothing" would.
+    if (event.type === "keydown") { if (event.repeat) return; held.delete(key); held.add(key); } else { held.delete(key); }
+    const last = [...held].pop();
+    send(last === "l" ? 1 : last === "j" ? -1 : 0);
   }
 
   function release() { held.clear(); send(0); }
@@ -135,6 +151,7 @@
       guardCamera(win);
       hideViewerSettings(win.document);
       hideRendererNotice(win.document);
+      revealPanel(win.document);
     } catch (_) { /* not same-origin: the scene's own controls still work */ }
   }
 
@@ -145,6 +162,19 @@
     // (No :has() here: it makes every DOM change of the panel re-match the selector.)
     style.textContent = '[data-testid="floating-panel-handle"] .mantine-ActionIcon-root { display: none !important; }';
     doc.head.appendChild(style);
+  }
+
+  // The scene page keeps viser's panel hidden until the scene's own controls have arrived (their marker is the
+  // first thing the scene adds), so viser's default panel never flashes.
+  function revealPanel(doc) {
+    const ready = () => {
+      if (!doc.getElementById("ioda-scene-ready")) return false;
+      doc.documentElement.classList.add("ioda-ready");
+      return true;
+    };
+    if (ready()) return;
+    const observer = new MutationObserver(() => { if (ready()) observer.disconnect(); });
+    observer.observe(doc.body || doc.documentElement, { childList: true, subtree: true });
   }
 
   // On a software renderer viser tells the participant to check their browser settings: nothing they can or
@@ -329,6 +359,18 @@
   document.addEventListener("keydown", onKey, true);
   document.addEventListener("keyup", onKey, true);
   window.addEventListener("blur", release);
+
+  // The study is one page: Back would leave it (to a blank tab or the recruiting site). A guard entry keeps
+  // the participant here, on the same step, with a short note; a page restored from the browser's cache
+  // asks the server where the session is.
+  const BACK_NOTE = "The study continues on this page. Use the buttons on the page to go on.";
+  history.replaceState({ ioda: "base" }, "");
+  history.pushState({ ioda: "guard" }, "");
+  window.addEventListener("popstate", () => {
+    history.pushState({ ioda: "guard" }, "");
+    say(BACK_NOTE);
+  });
+  window.addEventListener("pageshow", (event) => { if (event.persisted) refresh(); });
 
   // Start: the token goes to localStorage before the scene frame (if any) gets its src.
   document.body.classList.toggle("scene-mode", SCENE.has(shown.phase));

@@ -20,14 +20,19 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from server import export
+from server.api.problems import BAD_FIELDS, NO_PARTICIPANT, NO_STUDY, STUDY_UPLOAD, UNAUTHORISED, UNAVAILABLE
 from server.db import crud
 from server.db.models import Participant, ParticipantStatus, Seat, Study
 from server.deps import AdminDep, PlatformDep
+from server.pages import WITHDRAWN
 from server.platform import Platform, PlatformError
 from study.definition import StudyDefinition, load_study
 from study.design import condition_order, square_size
+from study.text import TextError, check_text
 
-router = APIRouter(prefix="/admin", tags=["admin"], dependencies=[AdminDep])
+router = APIRouter(
+    prefix="/admin", tags=["admin"], dependencies=[AdminDep], responses={**UNAUTHORISED, **BAD_FIELDS, **UNAVAILABLE}
+)
 
 _YAML_TYPES = {"", "application/yaml", "application/x-yaml", "text/yaml", "text/x-yaml", "text/plain"}
 _STUDY_BODY = {
@@ -155,6 +160,8 @@ async def _study_text(request: Request) -> str:
             data = json.loads(body)
         except ValueError as exc:
             raise PlatformError(f"malformed JSON body: {exc}", 422) from None
+        except RecursionError:  # 200,000 nested "[": json's parser recurses once per level
+            raise PlatformError("malformed JSON body: nested too deeply", 422) from None
         if not isinstance(data, dict) or not isinstance(data.get("yaml"), str) or set(data) != {"yaml"}:
             raise PlatformError('a JSON body must be {"yaml": "<the study YAML>"}', 422)
         text: str = data["yaml"]
@@ -165,11 +172,15 @@ async def _study_text(request: Request) -> str:
             raise PlatformError("the study YAML must be UTF-8 text", 422) from None
     else:
         raise PlatformError(f"send the study as application/yaml, text/plain or application/json, not {kind}", 415)
+    try:
+        check_text(text, "the study YAML")
+    except TextError as exc:
+        raise PlatformError(str(exc), 422) from None
     # load_study reads a one-line string ending in .yaml as a file path; a request body is always text
     return text if "\n" in text else text + "\n"
 
 
-@router.post("/studies", status_code=status.HTTP_201_CREATED, openapi_extra=_STUDY_BODY)
+@router.post("/studies", status_code=status.HTTP_201_CREATED, openapi_extra=_STUDY_BODY, responses=STUDY_UPLOAD)
 async def create_study(request: Request, response: Response, platform: PlatformDep) -> StudyCreated:
     """Install a study from its YAML; 422 names a bad field, 409 if the slug has another definition."""
     text = await _study_text(request)  # async only to read the body; the work below blocks
@@ -201,7 +212,7 @@ def list_studies(platform: PlatformDep) -> list[StudySummary]:
     return [StudySummary(**_summary(r, counts[r.id])) for r in rows]
 
 
-@router.get("/studies/{slug}")
+@router.get("/studies/{slug}", responses=NO_STUDY)
 def get_study(slug: str, platform: PlatformDep) -> StudyDetail:
     """One study, with its definition as YAML."""
     with platform.sessions() as s:
@@ -210,7 +221,7 @@ def get_study(slug: str, platform: PlatformDep) -> StudyDetail:
     return StudyDetail(**_summary(row, counts), yaml=row.definition_yaml)
 
 
-@router.get("/studies/{slug}/participants")
+@router.get("/studies/{slug}/participants", responses=NO_STUDY)
 def list_participants(
     slug: str, platform: PlatformDep, state: Annotated[ParticipantStatus | None, Query(alias="status")] = None
 ) -> list[ParticipantInfo]:
@@ -286,7 +297,7 @@ def instance_status(request: Request, platform: PlatformDep) -> InstanceStatus:
     )
 
 
-@router.get("/studies/{slug}/cells")
+@router.get("/studies/{slug}/cells", responses=NO_STUDY)
 def cell_counts(slug: str, platform: PlatformDep) -> CellsInfo:
     """Seats per counterbalancing cell (Latin-square row) by status, with each cell's condition order."""
     with platform.sessions() as s:
@@ -321,7 +332,7 @@ def cell_counts(slug: str, platform: PlatformDep) -> CellsInfo:
 @router.get(
     "/studies/{slug}/export",
     response_class=StreamingResponse,
-    responses={200: {"content": {"application/zip": {}}, "description": "The export zip."}},
+    responses={200: {"content": {"application/zip": {}}, "description": "The export zip."}, **NO_STUDY},
 )
 def export_study(slug: str, platform: PlatformDep) -> StreamingResponse:
     """A zip of the study's tidy tables (CSV and Parquet), its YAML and a manifest."""
@@ -346,9 +357,15 @@ def _chunks(file: IO[bytes], size: int = 1 << 20) -> Iterator[bytes]:
             yield chunk
 
 
-@router.delete("/participants/{participant_id}", status_code=status.HTTP_204_NO_CONTENT)
+@router.delete("/participants/{participant_id}", status_code=status.HTTP_204_NO_CONTENT, responses=NO_PARTICIPANT)
 def withdraw_participant(participant_id: int, platform: PlatformDep, request: Request) -> Response:
     """Withdraw a participant: delete all their data and reopen their seat (unless they had completed)."""
+    with platform.sessions() as s:
+        if s.get(Participant, participant_id) is None:
+            raise PlatformError(f"no participant {participant_id}", 404)
+    scene = getattr(request.app.state, "scene", None)
+    if scene is not None:  # first: their trial stops ticking, so no step of theirs is made after the delete
+        scene.drop(participant_id, WITHDRAWN)
     platform.writer.flush()  # their buffered steps land first, then go with the cascade, not as rejects
     with platform.sessions() as s:
         row = s.get(Participant, participant_id)
@@ -359,7 +376,4 @@ def withdraw_participant(participant_id: int, platform: PlatformDep, request: Re
         except crud.ParticipantNotFoundError as exc:
             raise PlatformError(str(exc), 404) from None
     platform.forget(participant_id)  # after the delete, so no request can reload them in between
-    scene = getattr(request.app.state, "scene", None)
-    if scene is not None:
-        scene.drop(participant_id, "**You have withdrawn from this study.** Your data has been deleted.")
     return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -16,16 +16,29 @@ from fastapi import APIRouter, Body, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
 from pydantic import StrictFloat, StrictInt, StrictStr
+from sqlalchemy.exc import OperationalError
 
+from server.api.arrival import ARRIVAL_COOKIE, ARRIVAL_MAX_AGE_S, Arrival
+from server.api.problems import BAD_FIELDS, BODY, SESSION, UNAVAILABLE, AnswerProblem
 from server.db import crud
-from server.deps import TOKEN_COOKIE, PlatformDep, TokenDep
+from server.deps import TOKEN_COOKIE, ConsentedTokenDep, PlatformDep, participant_token_of
 from server.pages import SCENE_PHASES, STATIC, ended_content, message_page, page_content, session_page, step_view
 from server.platform import LiveSession, Platform, PlatformError
 from study.answers import AnswerError
 from study.definition import LikertItem, TextItem, TlxSubscale
+from study.plan import build_plan
 from study.session import SessionError
 
 router = APIRouter(tags=["participant"])
+SESSION_ROUTE = {**SESSION, **BAD_FIELDS, **UNAVAILABLE}
+ANSWERS_ROUTE = {
+    **SESSION_ROUTE,
+    **BODY,
+    422: {
+        "model": AnswerProblem,
+        "description": "An answer that does not fit, or a body that is not an object of answers: `item` names the item",
+    },
+}
 COOKIE_MAX_AGE_S = 14 * 24 * 3600
 """A closed browser still resumes within two weeks; a study session is far shorter."""
 
@@ -38,7 +51,7 @@ OffsetGuard = Annotated[
 
 # -- state -----------------------------------------------------------------------------------------
 def _envelope(
-    token: str,
+    token: str | None,
     title: str,
     phase: str,
     index: int,
@@ -67,7 +80,7 @@ def _envelope(
 def _page(live: LiveSession) -> dict[str, Any]:
     step = live.session.step
     questions = live.session.questions() if step.phase in ("questionnaire", "final_questionnaire") else ()
-    return page_content(step, questions)
+    return page_content(step, questions, live.session.definition.vocabulary)
 
 
 def _state(live: LiveSession, *, html: bool = False) -> dict[str, Any]:
@@ -82,7 +95,7 @@ def _state(live: LiveSession, *, html: bool = False) -> dict[str, Any]:
     return _envelope(live.token, title, step.phase, step.index, at - 1, progress, _page(live), completion, html)
 
 
-def _ended_state(token: str, title: str, declined: bool, *, html: bool = False) -> dict[str, Any]:
+def _ended_state(token: str | None, title: str, declined: bool, *, html: bool = False) -> dict[str, Any]:
     """The state of a participant who declined consent or whose session was closed (abandoned)."""
     page = ended_content(declined)
     progress = {"step": 0, "steps": 0, "label": page["heading"], "text": page["heading"]}
@@ -133,21 +146,47 @@ def _cookie_owner(platform: Platform, token: str | None, slug: str) -> tuple[str
         return token, row.prolific_pid, row.status
 
 
-def _to_session(request: Request, token: str | None = None) -> RedirectResponse:
-    response = RedirectResponse("/session", status_code=303)
-    if token is not None:
-        secure = request.url.scheme == "https"
-        response.set_cookie(
-            TOKEN_COOKIE, token, max_age=COOKIE_MAX_AGE_S, path="/", httponly=True, samesite="lax", secure=secure
-        )
-    return response
+def _cookie_options(request: Request) -> dict[str, Any]:
+    """The participant token's cookie: HttpOnly, same-site, Secure behind TLS, two weeks."""
+    return {
+        "max_age": COOKIE_MAX_AGE_S,
+        "path": "/",
+        "httponly": True,
+        "samesite": "lax",
+        "secure": request.url.scheme == "https",
+    }
+
+
+def _to_session() -> RedirectResponse:
+    return RedirectResponse("/session", status_code=303)
+
+
+def _arrival(request: Request) -> Arrival:
+    arrival = Arrival.decode(request.cookies.get(ARRIVAL_COOKIE))
+    if arrival is None:
+        raise PlatformError("no participant token: open the study's join link first", 401)
+    return arrival
+
+
+@router.get("/join", include_in_schema=False)
+@router.get("/join/", include_in_schema=False)
+def join_without_study() -> HTMLResponse:
+    """A join link cut short: the study's name is missing."""
+    return _html(
+        message_page(
+            "This link is incomplete",
+            "The study link is missing the name of the study.",
+            "Please copy the whole link you were given, or open it again from the study's page.",
+        ),
+        404,
+    )
 
 
 @router.get(
     "/join/{slug}",
     response_class=HTMLResponse,
     responses={
-        303: {"description": "Joined or resumed: on to /session"},
+        303: {"description": "On to /session: consent first (nothing is created before it), or resume"},
         404: {"description": "No such study"},
         409: {"description": "This Prolific id joined from another browser"},
     },
@@ -160,7 +199,9 @@ def join(
     study_id: Annotated[str | None, Query(alias="STUDY_ID")] = None,
     session_id: Annotated[str | None, Query(alias="SESSION_ID")] = None,
 ) -> Response:
-    """Join a study from its link (Prolific ids recorded), or resume the participant this browser holds."""
+    """Open a study's link (Prolific ids remembered for consent), or resume the participant this browser holds."""
+    if not platform.database_answers():  # nobody could consent now: the paused page, as the proxy shows it
+        raise OperationalError("GET /join", None, ConnectionError("the database does not answer"))
     try:
         platform.study(slug)
     except PlatformError:
@@ -174,14 +215,20 @@ def join(
     owner = _cookie_owner(platform, request.cookies.get(TOKEN_COOKIE), slug)
     # The same browser resumes; a different Prolific id on this browser is another person.
     if owner is not None and owner[2] != "abandoned" and pid in (None, owner[1]):
-        return _to_session(request)
-    try:
-        row = platform.join(slug, prolific)
-    except PlatformError as exc:
-        if exc.status != 409:
-            raise
-        if owner is not None and owner[1] == pid:
-            return _to_session(request)
+        return _to_session()
+    with platform.sessions() as s:  # paused from the console: whoever is in goes on, nobody new comes in
+        study_row = crud.get_study_by_slug(session=s, slug=slug)
+        paused = study_row is not None and study_row.recruitment_paused
+    if paused:
+        return _html(
+            message_page(
+                "This study is not taking new participants right now",
+                "Recruitment for this study is paused for the moment. Thank you for your interest.",
+                "Please try the link again later. On Prolific you can return the study if you cannot wait.",
+            ),
+            503,
+        )
+    if pid is not None and platform.prolific_joined(slug, pid):
         return _html(
             message_page(
                 "You have already started this study",
@@ -190,16 +237,41 @@ def join(
             ),
             409,
         )
-    except crud.SeatAssignmentError:
-        return _html(message_page("Please try again", "The study is very busy right now.", "Reload in a minute."), 503)
-    return _to_session(request, row.token)
+    # Nothing is created yet: the seat is taken when the visitor consents (server/api/arrival.py).
+    response = _to_session()
+    response.set_cookie(
+        ARRIVAL_COOKIE, Arrival(slug, prolific).encode(), **(_cookie_options(request) | {"max_age": ARRIVAL_MAX_AGE_S})
+    )
+    if owner is not None:  # a stale cookie of an abandoned session: the visitor starts afresh
+        response.delete_cookie(TOKEN_COOKIE, path="/")
+    return response
+
+
+def _visitor_state(platform: Platform, request: Request, *, html: bool = False) -> dict[str, Any]:
+    """The state of whoever holds the request's cookies: a participant, or a visitor at consent.
+
+    Raises:
+        PlatformError: 401 when the request carries neither a participant's token nor a join link's arrival.
+    """
+    token = participant_token_of(request)
+    if token:
+        return current_state(platform, token, html=html)
+    arrival = Arrival.decode(request.cookies.get(ARRIVAL_COOKIE))
+    if arrival is None:
+        raise PlatformError("no participant token: open the study's join link first", 401)
+    runtime = platform.study(arrival.slug)  # 404 if the study went away meanwhile
+    plan = build_plan(runtime.definition, list(runtime.definition.conditions))  # its length only, no seat yet
+    step, n = plan[0], len(plan)
+    progress = {"step": 1, "steps": n, "label": step.progress, "text": f"Step 1 of {n} · {step.progress}"}
+    page = page_content(step, (), runtime.definition.vocabulary)
+    return _envelope(None, runtime.definition.title, step.phase, step.index, 0, progress, page, None, html)
 
 
 @router.get("/session", response_class=HTMLResponse)
 def session_shell(request: Request, platform: PlatformDep) -> HTMLResponse:
     """The participant's page: the current step, kept current by its script."""
     try:
-        state = current_state(platform, request.cookies.get(TOKEN_COOKIE) or "")
+        state = _visitor_state(platform, request)
     except PlatformError:
         return _html(
             message_page(
@@ -230,11 +302,10 @@ async def _wait_past(request: Request, platform: Platform, token: str, after: in
         await asyncio.sleep(LONG_POLL_CHECK_S)
 
 
-@router.get("/api/session")
+@router.get("/api/session", responses=SESSION_ROUTE)
 async def get_session(
     request: Request,
     platform: PlatformDep,
-    token: TokenDep,
     html: HtmlFlag = False,
     after: Annotated[
         int | None, Query(description="The step offset the page shows: with `wait`, answer once the session moves on.")
@@ -248,6 +319,9 @@ async def get_session(
     With ``after`` and ``wait`` this is a long poll: during the scene phases the scene moves the session
     on by itself, and the page learns of it at once instead of polling every second.
     """
+    token = participant_token_of(request)
+    if token is None:  # a visitor at consent: nothing to wait for, nothing to keep alive
+        return await run_in_threadpool(_visitor_state, platform, request, html=html)
     if after is not None and wait > 0:
         await _wait_past(request, platform, token, after, wait)
     return await run_in_threadpool(_read_and_touch, platform, token, html)
@@ -268,15 +342,48 @@ def _accept(platform: Platform, token: str, offset: int | None, html: bool, phas
         return _state(live, html=html)
 
 
-@router.post("/api/session/consent")
-def give_consent(platform: PlatformDep, token: TokenDep, offset: OffsetGuard = None, html: HtmlFlag = False) -> Any:
-    """Agree to the consent text; 409 unless the participant is at the consent step."""
-    return _accept(platform, token, offset, html, "consent")
+@router.post("/api/session/consent", responses=SESSION_ROUTE)
+def give_consent(
+    request: Request, response: Response, platform: PlatformDep, offset: OffsetGuard = None, html: HtmlFlag = False
+) -> Any:
+    """Agree to the consent text: a visitor from a join link becomes a participant, with a seat; 409 off consent."""
+    token = participant_token_of(request)
+    if token is not None:
+        return _accept(platform, token, offset, html, "consent")
+    arrival = _arrival(request)
+    if offset not in (None, 0):
+        raise SessionError(f"this page shows step {offset + 1}, but a new visitor is at step 1")
+    try:
+        row = platform.join(arrival.slug, arrival.prolific)  # the seat is taken now, by someone who consented
+    except crud.SeatAssignmentError:
+        raise PlatformError("the study is very busy right now; please try again in a minute", 503) from None
+    except PlatformError as exc:
+        if exc.status != 409:
+            raise
+        raise PlatformError("this Prolific ID has already joined this study in another browser", 403) from None
+    response.set_cookie(TOKEN_COOKIE, row.token, **_cookie_options(request))
+    response.delete_cookie(ARRIVAL_COOKIE, path="/")
+    state = _accept(platform, row.token, None, html, "consent")
+    # Behind a proxy that is sticky on the token, this request (made without one) may have reached another
+    # instance than the participant's next ones will: let go here, so one instance only holds them live.
+    platform.forget(row.id)
+    return state
 
 
-@router.post("/api/session/decline")
-def decline_consent(platform: PlatformDep, token: TokenDep, offset: OffsetGuard = None, html: HtmlFlag = False) -> Any:
-    """Decline consent: the session ends and its counterbalancing seat is offered to the next arrival."""
+@router.post("/api/session/decline", responses=SESSION_ROUTE)
+def decline_consent(
+    request: Request, response: Response, platform: PlatformDep, offset: OffsetGuard = None, html: HtmlFlag = False
+) -> Any:
+    """Decline consent: the session ends (a visitor's leaves an anonymous record; a participant's seat reopens)."""
+    token = participant_token_of(request)
+    if token is None:
+        arrival = _arrival(request)
+        runtime = platform.study(arrival.slug)
+        title = runtime.definition.title
+        # Anonymous, like a withdrawal: the study, never who (the analysis counts it in the participant flow)
+        platform.store.record_event("declined", None, None, study_id=runtime.id, study=arrival.slug)
+        response.delete_cookie(ARRIVAL_COOKIE, path="/")
+        return _ended_state(None, title, declined=True, html=html)
     with platform.live(token) as live:
         _check_offset(live, offset)
         if live.session.step.phase != "consent":
@@ -289,16 +396,18 @@ def decline_consent(platform: PlatformDep, token: TokenDep, offset: OffsetGuard 
     return _ended_state(token, title, declined=True, html=html)
 
 
-@router.post("/api/session/continue")
-def continue_step(platform: PlatformDep, token: TokenDep, offset: OffsetGuard = None, html: HtmlFlag = False) -> Any:
+@router.post("/api/session/continue", responses=SESSION_ROUTE)
+def continue_step(
+    platform: PlatformDep, token: ConsentedTokenDep, offset: OffsetGuard = None, html: HtmlFlag = False
+) -> Any:
     """Instructions read: go on to the phase they introduce; 409 unless at an instructions step."""
     return _accept(platform, token, offset, html, "instructions")
 
 
-@router.post("/api/session/answers", responses={422: {"description": "An answer that does not fit; names the item."}})
+@router.post("/api/session/answers", responses=ANSWERS_ROUTE)
 def submit_answers(
     platform: PlatformDep,
-    token: TokenDep,
+    token: ConsentedTokenDep,
     answers: Annotated[dict[str, AnswerValue], Body(description="Item id -> answer.")],
     offset: OffsetGuard = None,
     html: HtmlFlag = False,

@@ -26,6 +26,7 @@ from sqlalchemy.orm import Session
 
 from server.db.engine import begin_write
 from server.db.models import Event, Participant, Seat, Study, utcnow
+from study.text import check_text
 
 __all__ = [
     "CellCount",
@@ -39,9 +40,11 @@ __all__ = [
     "cell_counts",
     "complete_participant",
     "create_participant",
+    "create_preview_participant",
     "create_study",
     "get_participant_by_token",
     "get_study_by_slug",
+    "set_recruitment",
     "withdraw_participant",
 ]
 
@@ -84,6 +87,8 @@ class ProlificIds:
             value = getattr(self, name)
             if value is not None and len(value) > _MAX_ID_LENGTH:
                 raise ValueError(f"Prolific {name} is longer than {_MAX_ID_LENGTH} characters")
+            if value is not None:
+                check_text(value, f"Prolific {name}")  # a TextError is a ValueError: the link is not valid
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,6 +191,27 @@ def create_participant(
             raise
     reason = str(getattr(last_error, "orig", last_error)).splitlines()[0] if last_error else "unknown"
     raise SeatAssignmentError(f"could not assign a seat after {max_attempts} attempts: {reason}")
+
+
+def create_preview_participant(*, session: Session, study: Study, cell: int, order: Sequence[str]) -> Participant:
+    """A test participant of the console's Preview: flagged, with no seat, so the Latin square never counts them
+    and the analysis leaves them out. ``cell`` (their ``seat_index``) only names the condition order they walk."""
+    study_id = study.id  # before the commit below expires it
+    _begin_write(session)
+    participant = Participant(
+        study_id=study_id, token=secrets.token_urlsafe(32), seat_index=cell, condition_order=list(order), preview=True
+    )
+    session.add(participant)
+    session.commit()
+    return participant
+
+
+def set_recruitment(*, session: Session, study: Study, paused: bool) -> None:
+    """Pause or resume recruitment: a paused study's join link turns new visitors away; participants go on."""
+    study_id = study.id
+    _begin_write(session)
+    session.execute(update(Study).where(Study.id == study_id).values(recruitment_paused=paused))
+    session.commit()
 
 
 def _begin_write(session: Session) -> None:
@@ -328,7 +354,8 @@ def withdraw_participant(*, session: Session, participant: Participant) -> None:
             .values(status="open", participant_id=None, updated_at=utcnow())
         )
     session.delete(current)
-    session.add(Event(kind="withdraw", participant_id=None, detail=detail))
+    if not current.preview:  # a preview was never a participant: the flow of the study does not count it
+        session.add(Event(kind="withdraw", participant_id=None, detail=detail))
     session.commit()
 
 

@@ -117,6 +117,8 @@ class Study(Base):
     definition_sha256: Mapped[str] = mapped_column(String(64))
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     archived: Mapped[bool] = mapped_column(Boolean, default=False)
+    # The experimenter's console pauses recruitment: the join link then says so; participants already in go on.
+    recruitment_paused: Mapped[bool] = mapped_column(Boolean, default=False)
 
     participants: Mapped[list[Participant]] = relationship(back_populates="study", passive_deletes=True)
 
@@ -168,6 +170,8 @@ class Participant(Base):
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     last_seen_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     completed_at: Mapped[dt.datetime | None] = mapped_column()
+    # A test walk from the console's Preview: no seat (outside the Latin square), left out of the analysis.
+    preview: Mapped[bool] = mapped_column(Boolean, default=False)
 
     study: Mapped[Study] = relationship(back_populates="participants")
     trials: Mapped[list[Trial]] = relationship(

@@ -12,14 +12,16 @@ import asyncio
 import contextlib
 import json
 import math
+from functools import cache
 from pathlib import Path
 
 import viser
 import websockets
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse
+from fastapi.responses import HTMLResponse, Response
 
 from server.deps import TOKEN_COOKIE
+from server.pages import message_page
 from server.platform import Platform, PlatformError
 
 router = APIRouter(tags=["scene"])
@@ -31,7 +33,16 @@ def _platform(ws: WebSocket) -> Platform:
     return ws.app.state.platform  # type: ignore[no-any-return]
 
 
+def _origin_ok(ws: WebSocket) -> bool:
+    """A browser says which page opened the socket: only the platform's own pages may (no cross-site socket).
+    A client without an Origin header is not a browser page (a script, a benchmark), and the token still decides."""
+    origin = ws.headers.get("origin")
+    return origin is None or origin.rstrip("/").lower() in ws.app.state.settings.origins
+
+
 def _token_ok(ws: WebSocket) -> str | None:
+    if not _origin_ok(ws):
+        return None
     token = ws.cookies.get(TOKEN_COOKIE)
     if not token:
         return None
@@ -44,9 +55,37 @@ def _token_ok(ws: WebSocket) -> str | None:
 
 
 @router.get("/scene/", include_in_schema=False)
-async def scene_page(request: Request) -> FileResponse:
-    """The viser client (a static page; it shows nothing until its websocket is accepted)."""
-    return FileResponse(CLIENT_PAGE, media_type="text/html", headers={"Cache-Control": "no-cache"})
+def scene_page(request: Request) -> Response:
+    """The viser client for a participant's own page; anyone else gets the platform's page, not viser's interface."""
+    token = request.cookies.get(TOKEN_COOKIE)
+    platform: Platform = request.app.state.platform
+    try:
+        if not token:
+            raise PlatformError("no participant token", 401)
+        with platform.sessions() as s:
+            platform.participant_row(s, token)
+    except PlatformError:
+        page = message_page(
+            "Please use your study link",
+            "This page shows a study only when it is opened from your personal study link.",
+            "Open the link you were given to join the study.",
+        )
+        return HTMLResponse(page, status_code=401, headers={"Cache-Control": "no-store"})
+    return HTMLResponse(_client_page(), headers={"Cache-Control": "no-cache"})
+
+
+# Until the scene has set up its own panel, viser's default one (websocket address, "Save Canvas", "Reset View",
+# "Dev Settings", the scene tree) would flash: nothing a participant needs. The scene's first GUI message turns the
+# panel back on (participant.js marks the document once the scene's own controls exist).
+_HOLD_PANEL = (
+    '<style id="ioda-hold">html:not(.ioda-ready) [data-testid="floating-panel-handle"],'
+    "html:not(.ioda-ready) .mantine-Paper-root { visibility: hidden !important; }</style>"
+)
+
+
+@cache
+def _client_page() -> str:
+    return CLIENT_PAGE.read_text(encoding="utf-8").replace("</head>", _HOLD_PANEL + "</head>", 1)
 
 
 @router.websocket("/scene/ws")
@@ -103,15 +142,23 @@ async def control_socket(ws: WebSocket) -> None:
     platform = _platform(ws)
     try:
         while True:
-            text = await ws.receive_text()
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
             try:
-                message = json.loads(text)
-                value = float(message["value"])
+                text = message.get("text")
+                if text is None:  # a binary frame: the page sends text only
+                    raise ValueError
+                parsed = json.loads(text)
+                value = float(parsed["value"])
                 if not math.isfinite(value) or abs(value) > 1.0:
                     raise ValueError
-            except (ValueError, KeyError, TypeError):
-                await ws.send_json({"error": 'a control message is {"value": a number from -1 to 1}'})
+            except (ValueError, KeyError, TypeError, RecursionError):
+                await ws.send_json({"error": 'a control message is {"value": a number from -1 to 1}, as text'})
                 continue
-            platform.set_command(token, value)
+            platform.set_command(token, value, from_keys=True)
     except WebSocketDisconnect:
-        platform.set_command(token, 0.0)
+        pass
+    finally:  # however the socket ends, the keys it carried are released: the robot is not left steering
+        with contextlib.suppress(PlatformError):
+            platform.set_command(token, 0.0, from_keys=True)

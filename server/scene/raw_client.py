@@ -118,3 +118,39 @@ class RawViserClient:
 
     def wait_text(self, needle: str, timeout: float = 20.0) -> bool:
         return self.wait_for(lambda: any(needle in t for t in self.texts()), timeout)
+
+    def wait_new_text(self, needle: str, after: int, timeout: float = 20.0) -> bool:
+        """Like :meth:`wait_text`, for a text shown after the first ``after`` texts (``len(self.texts())``)."""
+        return self.wait_for(lambda: any(needle in t for t in self.texts()[after:]), timeout)
+
+    def button(self, label: str) -> str:
+        """The uuid of the (newest) button labelled ``label``."""
+        with self.lock:
+            found = [
+                m["uuid"]
+                for m in self.messages
+                if m.get("type") == "GuiButtonMessage" and (m.get("props") or {}).get("label") == label
+            ]
+        if not found:
+            raise KeyError(f"no button {label!r} in the scene")
+        return str(found[-1])
+
+    def press(self, label: str) -> None:
+        """Click a panel button, as the browser does."""
+        self.send({"type": "GuiUpdateMessage", "uuid": self.button(label), "updates": {"value": True}})
+
+    def click_plane(self, x: float, y: float, height: float = 5.0) -> None:
+        """Click the scene straight above the plane point (x, y): the ray the browser sends for a click there."""
+        self.click_ray((x, y, height), (0.0, 0.0, -1.0))
+
+    def click_ray(self, origin: tuple[float, float, float], direction: tuple[float, float, float]) -> None:
+        self.send(
+            {
+                "type": "ScenePointerMessage",
+                "event_type": "click",
+                "ray_origin": origin,
+                "ray_direction": direction,
+                "screen_pos": [[0.5, 0.5]],
+                "modifier": None,
+            }
+        )

@@ -27,21 +27,48 @@ PREDICTION = (204, 121, 167)
 CAMERA_HEIGHT = 5.2
 TRAIL_CHUNK = 60  # long: a new chunk is a new node (~0.5 ms in viser); resending 60 segments costs as little as 20
 TRAIL_EVERY = 2
-CAMERA_FOV = 0.9  # radians; the arena [-2, 2]^2 fills the view at 1280x720
+FRAME_HALF = SPEC.arena + 0.08
+"""Half the width of the square the view shows: the arena and a thin margin, so the task fills the canvas."""
+CAMERA_FOV = 2 * float(np.arctan(FRAME_HALF / CAMERA_HEIGHT))
+"""Vertical field of view (radians) that frames the arena on a canvas at least as wide as it is tall."""
+LABEL_SCALE = 1.6
+"""Labels at 1.6x viser's screen size: readable at the half resolution of a software renderer."""
+LABEL_DY = 0.14
+
+
+def fov_for(aspect: float) -> float:
+    """The vertical field of view that shows the whole framed arena on a canvas of this width / height."""
+    if not np.isfinite(aspect) or aspect >= 1.0:
+        return CAMERA_FOV
+    return 2 * float(np.arctan(FRAME_HALF / (CAMERA_HEIGHT * aspect)))
 
 
 def top_down(client: viser.ClientHandle) -> None:
-    """The fixed camera: straight down on the plane, y up on screen."""
+    """The fixed camera: straight down on the plane, y up on screen, the arena filling the canvas."""
     with client.atomic():
         client.camera.up_direction = (0.0, 1.0, 0.0)
-        client.camera.fov = CAMERA_FOV
+        client.camera.fov = fov_for(client.camera.aspect)
         client.camera.position = (0.0, 0.0, CAMERA_HEIGHT)
         client.camera.look_at = (0.0, 0.0, 0.0)
 
 
 def camera_moved(client: viser.ClientHandle) -> bool:
+    """Whether the view is no longer the framed top-down one (a drag, a key, or a resized canvas)."""
     pos, look = np.asarray(client.camera.position), np.asarray(client.camera.look_at)
-    return bool(np.abs(pos - (0, 0, CAMERA_HEIGHT)).max() > 1e-3 or np.abs(look).max() > 1e-3)
+    moved = np.abs(pos - (0, 0, CAMERA_HEIGHT)).max() > 1e-3 or np.abs(look).max() > 1e-3
+    return bool(moved or abs(client.camera.fov - fov_for(client.camera.aspect)) > 1e-3)
+
+
+def label(scene: viser.SceneApi, name: str, text: str, dy: float = 0.0) -> None:
+    """A readable label ``dy`` metres above (> 0) or below (< 0) its parent node, never on top of it."""
+    anchor = "bottom-center" if dy >= 0 else "top-center"
+    scene.add_label(
+        name,
+        text,
+        position=(0.0, dy, 0.05),
+        font_screen_scale=LABEL_SCALE,
+        anchor=anchor,  # type: ignore[arg-type]
+    )
 
 
 def _disc(scene: viser.SceneApi, name: str, xy: Sequence[float], radius: float, color: tuple[int, int, int]):  # type: ignore[no-untyped-def]
@@ -67,7 +94,15 @@ class TaskScene:
         subgoals: Sequence[Sequence[float]] = (),
         *,
         trail: bool = True,
+        words: tuple[str, str] = ("checkpoint", "goal"),
+        path: np.ndarray | None = None,
+        reached: Sequence[bool] = (),
     ) -> None:
+        """A layout's scene; ``path`` (the start, then every position so far) and ``reached`` resume a trial.
+
+        A resumed robot is created where it stopped, with its trail, rather than moved there: viser's client can
+        drop a position update that arrives in the same batch as the node it moves.
+        """
         # Participants started together would redraw (and start new trail chunks) in the same clock
         # rounds: offset by client, every round carries an even share of the trail messages.
         self._phase = client.client_id % TRAIL_EVERY
@@ -98,14 +133,19 @@ class TaskScene:
                 cast_shadow=False,
                 receive_shadow=False,
             )
+            # The study's own words (its vocabulary), as the panel and the instructions use them.
+            subgoal_word, goal_word = words
             self.goal = _disc(scene, "/task/goal", goal, SPEC.goal_tolerance, GOAL)
-            scene.add_label("/task/goal/label", "goal", position=(0.0, 0.0, 0.05))
+            label(scene, "/task/goal/label", goal_word, SPEC.goal_tolerance + 0.02)
             self.subgoals = [
                 _disc(scene, f"/task/subgoal_{i}", sg, SPEC.subgoal_tolerance, SUBGOAL) for i, sg in enumerate(subgoals)
             ]
             for i in range(len(self.subgoals)):
-                scene.add_label(f"/task/subgoal_{i}/label", f"target {i + 1}", position=(0.0, 0.0, 0.05))
-            self.robot = scene.add_icosphere("/task/robot", radius=0.06, color=ROBOT, position=(*start, 0.06))
+                text = subgoal_word if len(self.subgoals) == 1 else f"{subgoal_word} {i + 1}"
+                label(scene, f"/task/subgoal_{i}/label", text, SPEC.subgoal_tolerance + 0.02)
+            pts = np.asarray(start if path is None else path, float).reshape(-1, 2)
+            x0, y0 = float(pts[-1, 0]), float(pts[-1, 1])
+            self.robot = scene.add_icosphere("/task/robot", radius=0.06, color=ROBOT, position=(x0, y0, 0.06))
             self.arrow = scene.add_arrows(
                 "/task/robot/command",
                 points=np.zeros((1, 2, 3)),
@@ -115,11 +155,20 @@ class TaskScene:
                 visible=False,
             )
             self.trail_on = trail
-            self.path: list[tuple[float, float]] = [(float(start[0]), float(start[1]))]
+            self.path: list[tuple[float, float]] = [(float(x), float(y)) for x, y in pts]
             self.trail = None
             self.trail_chunk = -1
             self._command: float | None = None
-            self._reached: tuple[bool, ...] = ()
+            self._reached: tuple[bool, ...] = tuple(bool(r) for r in reached)
+            for handle, done in zip(self.subgoals, self._reached, strict=False):
+                if done:
+                    handle.color = REACHED
+            if trail and len(pts) >= 2:  # the trail so far, one node; new segments continue in chunks
+                segments = np.stack([pts[:-1], pts[1:]], axis=1)
+                segments = np.concatenate([segments, np.full((len(segments), 2, 1), 0.03)], axis=2)
+                scene.add_line_segments(
+                    "/task/trail/resumed", segments, colors=TRAIL, thickness=3.0, thickness_units="screen"
+                )
         top_down(client)
 
     def move(self, xy: Sequence[float], *, command: float | None = None, reached: Sequence[bool] = ()) -> None:
@@ -160,13 +209,11 @@ class TaskScene:
         else:
             self.trail.points = segments
 
-    def mark(
-        self, name: str, xy: Sequence[float], color: tuple[int, int, int], label: str, label_dy: float = 0.0
-    ) -> None:
-        """A small disc with a label; ``label_dy`` moves the label up or down (two marks close together)."""
+    def mark(self, name: str, xy: Sequence[float], color: tuple[int, int, int], text: str, label_dy: float) -> None:
+        """A small disc with a label ``label_dy`` above (> 0) or below (< 0) it."""
         with self.client.atomic():
             _disc(self.client.scene, f"/task/{name}", xy, 0.05, color)
-            self.client.scene.add_label(f"/task/{name}/label", label, position=(0.0, label_dy, 0.05))
+            label(self.client.scene, f"/task/{name}/label", text, label_dy)
 
     def path_line(self, name: str, path: np.ndarray, color: tuple[int, int, int]) -> None:
         pts = np.asarray(path, float)
@@ -198,12 +245,18 @@ def trail_chunk(n_segments: int, offset: int) -> tuple[int, int]:
 
 
 def plane_point(origin: Sequence[float], direction: Sequence[float]) -> tuple[float, float] | None:
-    """Where a click ray meets the task plane z = 0 (None if it runs parallel or away)."""
-    o, d = np.asarray(origin, float), np.asarray(direction, float)
-    if abs(d[2]) < 1e-9:
+    """Where a click ray meets the task plane z = 0 (None if it runs parallel or away, or is not a finite ray)."""
+    o, d = np.asarray(origin, float).reshape(-1), np.asarray(direction, float).reshape(-1)
+    if o.shape != (3,) or d.shape != (3,) or not (np.isfinite(o).all() and np.isfinite(d).all()) or abs(d[2]) < 1e-9:
         return None
     t = -o[2] / d[2]
     if t <= 0:
         return None
     p = o + t * d
     return float(p[0]), float(p[1])
+
+
+def label_sides(guess: Sequence[float], outcome: Sequence[float]) -> tuple[float, float]:
+    """Label offsets of a prediction's two marks: each on the side away from the other, so they never overlap."""
+    above = float(guess[1]) >= float(outcome[1])
+    return (LABEL_DY, -LABEL_DY) if above else (-LABEL_DY, LABEL_DY)

@@ -9,6 +9,7 @@ one is told so and its scene stops before the new one starts, so one trial never
 from __future__ import annotations
 
 import contextlib
+import io
 import logging
 import sys
 import threading
@@ -17,7 +18,7 @@ import viser
 
 from server.platform import Platform, PlatformError
 from server.scene.clock import Clocks
-from server.scene.participant import ParticipantScene
+from server.scene.participant import ParticipantScene, mark_ready
 from server.settings import Settings
 
 log = logging.getLogger("ioda.scene")
@@ -45,8 +46,11 @@ class SceneServer:
         # The clock wakes 20 times a second; with the default 5 ms GIL switch interval a busy event
         # loop can hold it back by whole switch intervals. 1 ms keeps its jitter low.
         sys.setswitchinterval(0.001)
-        # Loopback only: participants reach it through the app's /scene/ws proxy, which checks the token.
-        self.server = viser.ViserServer(host="127.0.0.1", port=self.settings.viser_port, verbose=False)
+        # Loopback only: participants reach it through the app's /scene/ws proxy, which checks the token. viser
+        # prints a banner with that loopback address whatever `verbose` says: nobody should open it, so it is
+        # swallowed (`ioda serve` prints the addresses people use).
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host="127.0.0.1", port=self.settings.viser_port, verbose=False)
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
 
@@ -77,9 +81,11 @@ class SceneServer:
         return len(scenes)
 
     def drop(self, participant_id: int, message: str) -> None:
-        """Stop a participant's scene (withdrawn), telling them why."""
+        """Stop a participant's scene (withdrawn), telling them why; their later disconnect records nothing."""
         with self._lock:
             scene = self._by_participant.pop(participant_id, None)
+            if scene is not None:
+                self._by_client.pop(scene.client.client_id, None)
         if scene is not None:
             scene.stop(message)
 
@@ -91,18 +97,24 @@ class SceneServer:
 
     def _connect(self, client: viser.ClientHandle) -> None:
         if self._paused is not None:
+            mark_ready(client.gui)
             client.gui.add_markdown(self._paused)
             return
         try:
             token = client.local_storage.get_item(TOKEN_KEY, timeout=10.0)
         except (RuntimeError, TimeoutError):
             token = None
+        viewers = getattr(self, "viewers", None)  # the experimenter's console (server.console.viewer.Viewers)
+        if viewers is not None and viewers.claims(token):
+            viewers.connect(client, token)  # a console page's view: never a participant's session
+            return
         try:
             if not token:
                 raise PlatformError("no token", 401)
             with self.platform.live(token) as live:
                 pid = live.session.participant.id
         except PlatformError:
+            mark_ready(client.gui)
             client.gui.add_markdown(NO_ACCESS)
             return
         scene = ParticipantScene(client, self.platform, live, self.clocks)

@@ -19,9 +19,21 @@ teleop:
 questionnaires:
   after_block:
     - {kind: likert, id: predictable, prompt: "The robot moved the way I expected it to.", points: 7}
+    - {kind: likert, id: confusing, prompt: "The robot's moves confused me.", points: 7, reverse: true}
     - {kind: nasa_tlx, id: tlx}
   final:
+    - {kind: likert, id: natural, prompt: "Sharing control felt natural.", points: 5}
     - {kind: text, id: comments, prompt: "Anything else?", max_length: 500}
+analysis:
+  primary: prediction_error
+  contrasts:
+    - {measure: prediction_error, a: ioda, b: naive, expect: lower, claim: alignment}
+    - {measure: prediction_error, a: ioda, b: always-project, expect: lower, claim: alignment}
+    - {measure: success_rate, a: ioda, b: naive, expect: higher, claim: performance, test: wilcoxon}
+  correlations:
+    - {x: prediction_error, y: success_rate}
+  composites:
+    - {id: clarity, items: [predictable, confusing]}
 consent: You agree to take part.
 instructions: {familiarisation: Watch., prediction: Guess., teleop: Steer.}
 completion: {code: SHORT1}

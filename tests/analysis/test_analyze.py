@@ -61,7 +61,8 @@ def test_it_writes_tables_measures_stats_figures_and_the_report(analysed: Analys
     for name in TABLES:
         for ext in ("csv", "parquet"):
             assert (analysed.out / "tables" / f"{name}.{ext}").stat().st_size > 0, (name, ext)
-    for name in ("measures.csv", "measures.json", "trial_measures.csv", "stats.json", "study.yaml", "report.html"):
+    written = ("measures.csv", "measures.json", "trial_measures.csv", "prediction_measures.csv", "codebook.csv")
+    for name in (*written, "stats.json", "study.yaml", "report.html", ".ioda-analysis"):
         assert (analysed.out / name).exists(), name
     for name in FIGURES:
         with Image.open(analysed.out / "figures" / f"{name}.png") as png:
@@ -86,7 +87,7 @@ def test_the_tables_hold_every_row_of_the_database(analysed: Analysed) -> None:
 
 
 def test_measures_have_one_row_per_participant_and_condition(analysed: Analysed) -> None:
-    m = analysed.measures
+    analysis, m = analysed, analysed.measures
     assert len(m) == PARTICIPANTS * 3 and not m.duplicated(["participant_id", "condition"]).any()
     assert (m["n_trials"] == 2).all() and (m["n_predictions"] == 2).all()
     assert sorted(m.groupby("participant_id")["position"].apply(sorted).map(tuple).unique()) == [(1, 2, 3)]
@@ -97,7 +98,27 @@ def test_measures_have_one_row_per_participant_and_condition(analysed: Analysed)
         assert block["measures"]["prediction_error"]["mean"] == pytest.approx(mine["prediction_error"].mean())
         assert block["measures"]["success_rate"]["n"] == PARTICIPANTS
         assert block["success_pooled"]["successes"] == mine["n_success"].sum()
-    assert {"likert_predictable", "tlx_raw", "tlx_mental"} <= set(m.columns)
+    assert {"likert_predictable", "tlx_raw", "tlx_mental", "scale_clarity", "final_natural"} <= set(m.columns)
+    # the composite: the mean of its items, the reverse-coded one scored 8 − answer
+    assert m["scale_clarity"].tolist() == pytest.approx(
+        ((m["likert_predictable"] + 8 - m["likert_confusing"]) / 2).tolist()
+    )
+    assert (m.groupby("participant_id")["final_natural"].nunique() == 1).all()  # one answer per participant
+    book = pd.read_csv(analysis.out / "codebook.csv").set_index("column")
+    assert list(book.index) == list(m.columns)  # every column of measures.csv, in its order
+    assert (
+        book.loc["likert_confusing", "reverse_coded"] == "yes"
+        and "confused me" in book.loc["likert_confusing", "prompt"]
+    )
+    assert book.loc["prediction_error", "unit"] == "m" and book.loc["prediction_error", "better"] == "lower"
+    assert book.loc["scale_clarity", "items"] == "predictable, confusing"
+
+
+def test_predictions_and_trials_agree_on_the_block(analysed: Analysed) -> None:
+    tables = {n: pd.read_parquet(analysed.out / "tables" / f"{n}.parquet") for n in ("predictions", "trials")}
+    joined = tables["predictions"].merge(tables["trials"], on="trial_id", suffixes=("", "_trial"))
+    assert len(joined) == len(tables["predictions"])
+    assert joined["block"].isna().all() and joined["block_trial"].isna().all()  # predictions come before any block
 
 
 def test_the_effects_found_have_the_simulated_directions(analysed: Analysed) -> None:
@@ -109,7 +130,8 @@ def test_the_effects_found_have_the_simulated_directions(analysed: Analysed) -> 
     assert by.loc["always-project", "success_rate"] < by.loc["ioda", "success_rate"]
     assert by.loc["always-project", "prediction_error"] > by.loc["ioda", "prediction_error"]
     assert by.loc["always-project", "path_length"] > by.loc["ioda", "path_length"]
-    assert by.loc["always-project", "completion_time_s"] > by.loc["ioda", "completion_time_s"]
+    succeeded = by.loc["always-project", "n_success"] > 0  # the planted lag may leave it no success at all
+    assert not succeeded or by.loc["always-project", "completion_time_s"] > by.loc["ioda", "completion_time_s"]
 
     results = analysed.json("stats.json")
     pairs = {(p["a"], p["b"]): p for p in results["within_subjects"]["prediction_error"]["pairwise"]}
@@ -119,13 +141,25 @@ def test_the_effects_found_have_the_simulated_directions(analysed: Analysed) -> 
     assert friedman["n"] == PARTICIPANTS and friedman["p"] < 0.05 and friedman["small_sample"]
     logistic = {f["term"]: f for f in results["mixed_models"]["success_logistic"]["fixed_effects"]}
     assert logistic["naive vs ioda"]["ci95"][1] < 0 and logistic["always-project vs ioda"]["log_odds"] < 0
-    time = {f["term"]: f for f in results["mixed_models"]["completion_time"]["fixed_effects"]}
-    assert time["always-project vs ioda"]["estimate"] > 0
-    assert results["mixed_models"]["completion_time"]["notes"] == [
-        "no completion_time_s under naive: left out of the model"
-    ]
-    rho = results["correlations"]["prediction_error~success_rate"]
-    assert rho["n"] == PARTICIPANTS * 3 and rho["rho"] < 0 and rho["ci95"][1] < 0
+    timed = results["mixed_models"]["completion_time"]
+    assert "no completion_time_s under naive: left out of the model" in timed["notes"]
+    if succeeded:
+        time = {f["term"]: f for f in timed["fixed_effects"]}
+        assert time["always-project vs ioda"]["estimate"] > 0
+    pooled = results["alignment"]["prediction_error~success_rate"]["pooled"]
+    assert pooled["n"] == PARTICIPANTS * 3 and pooled["rho"] < 0 and pooled["ci95"][1] < 0
+    within = results["alignment"]["prediction_error~success_rate"]["repeated_measures"]
+    assert within["n"] == PARTICIPANTS and within["df"] == PARTICIPANTS * 3 - PARTICIPANTS - 1 and within["r"] < 0
+
+    planned = results["planned"]
+    primary = {r["contrast"]: r for r in planned["primary"]}
+    vs_naive = primary["prediction_error: ioda − naive"]
+    assert vs_naive["rejected"] and vs_naive["paired_t"]["d_z_ci95"][1] < 0 and vs_naive["as_expected"]
+    assert vs_naive["normality"]["test"] == "Shapiro-Wilk" and vs_naive["n"] == PARTICIPANTS
+    assert all(r["p_holm"] >= r["p"] for r in planned["primary"])
+    flow = {s["stage"]: s["n"] for s in results["participant_flow"]["stages"]}
+    assert flow["decided at consent"] == flow["completed"] == flow["analysed"] == PARTICIPANTS
+    assert flow["withdrawn"] == flow["declined consent"] == 0
 
 
 def test_the_report_is_self_contained_with_provenance(analysed: Analysed) -> None:
@@ -136,6 +170,8 @@ def test_the_report_is_self_contained_with_provenance(analysed: Analysed) -> Non
     history = Manifest().entry("return-first", "history")["sha256"]
     assert policy in page and history in page
     assert "slug: short-steering" in page and "Friedman" in page and "Spearman" in page
+    for section in ("Participant flow", "Planned tests (confirmatory)", "(exploratory)", "Codebook", "Carry-over"):
+        assert section in page, section
     assert "small sample: n = 6" in page and "statsmodels" in page
     for status in (r["status"] for r in analysed.json("stats.json")["mixed_models"].values()):
         assert f"<b class='{'ok' if status == 'ok' else 'bad'}'>{status}</b>" in page

@@ -84,7 +84,8 @@ def test_urls_in_messages_and_reports_hide_the_password() -> None:
 def test_the_analysis_never_imports_the_server() -> None:
     code = (
         "import sys, analysis.analyze, analysis.database, analysis.tables, analysis.files, analysis.measures,"
-        " analysis.stats, analysis.within, analysis.mixed, analysis.figures, analysis.report\n"
+        " analysis.stats, analysis.within, analysis.mixed, analysis.figures, analysis.report, analysis.planned,"
+        " analysis.alignment, analysis.power, analysis.montecarlo, analysis.exported, analysis.flow\n"
         "served = sorted(m for m in sys.modules if m == 'server' or m.startswith('server.'))\n"
         "assert not served, served\n"
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -14,6 +15,7 @@ from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.proportion import proportion_confint
 
 from analysis import mixed, stats, within
+from analysis.simulation import Components, Design, simulate
 
 # participants × conditions, no ties within a participant (Friedman's and Kendall's textbook case)
 TABLE = pd.DataFrame(
@@ -101,6 +103,8 @@ def test_describe_and_wilson_equal_scipy_and_statsmodels() -> None:
     assert stats.describe([np.nan, 1.0])["ci95"] == [None, None]
     for k, n in ((0, 9), (3, 9), (9, 9), (17, 40)):
         assert stats.wilson(k, n) == pytest.approx(proportion_confint(k, n, method="wilson"))
+    rate = stats.success_rate([True] * 29 + [False])
+    assert rate["rate"] == pytest.approx(29 / 30) and rate["wilson_ci95"][1] <= 1  # never above 1
 
 
 def test_spearman_equals_scipy_with_a_fisher_z_interval() -> None:
@@ -119,42 +123,64 @@ def test_spearman_equals_scipy_with_a_fisher_z_interval() -> None:
 
 
 def _trials(seed: int = 0, participants: int = 12) -> pd.DataFrame:
-    """Trial rows: each participant does every condition in two blocks; ioda 1 s faster, naive fails more."""
+    """Trial rows: each participant does every condition in one block of three layouts; ioda 1 s faster, naive
+    fails more; every block has a level of its own (the participant × condition variance)."""
     rng = np.random.default_rng(seed)
     rows = []
     for p in range(participants):
         level = rng.normal(0, 0.5)
         for block, cond in enumerate(np.roll(["naive", "ioda", "always-project"], p)):
-            for _ in range(3):
-                time = 5 + level + (-1.0 if cond == "ioda" else 0.0) + 0.2 * block + rng.normal(0, 0.3)
+            cell = rng.normal(0, 0.3)
+            for layout in range(3):
+                time = 5 + level + cell + (-1.0 if cond == "ioda" else 0.0) + 0.2 * block + 0.3 * layout
                 win = rng.random() < {"naive": 0.3, "ioda": 0.9, "always-project": 0.7}[cond]
                 rows.append(
-                    {"participant_id": p, "condition": cond, "block": block, "time": time, "success": float(win)}
+                    {"participant_id": p, "condition": cond, "block": block, "layout_index": layout}
+                    | {"time": time + rng.normal(0, 0.3), "success": float(win)}
                 )
     return pd.DataFrame(rows)
 
 
-def test_mixed_model_equals_statsmodels_formula_fit() -> None:
-    data = _trials()
+NAMES = {
+    "intercept (ioda, first block)": "Intercept",
+    "naive vs ioda": "C(condition, Treatment('ioda'))[T.naive]",
+    "always-project vs ioda": "C(condition, Treatment('ioda'))[T.always-project]",
+    "per block later in the order": "block",
+}
+FORMULA = "time ~ C(condition, Treatment('ioda')) + block"
+
+
+def test_mixed_model_equals_statsmodels_formula_fit_with_crossed_random_effects() -> None:
+    data = _trials().assign(cell=lambda d: d["participant_id"].astype(str) + ":" + d["condition"])
     ours = mixed.mixed_model(data, "time", ["naive", "ioda", "always-project"], reference="ioda")
-    fit = smf.mixedlm("time ~ C(condition, Treatment('ioda')) + block", data, groups=data["participant_id"]).fit(
-        reml=True
-    )
+    vc = {"participant": "0 + C(participant_id)", "cell": "0 + C(cell)", "layout": "0 + C(layout_index)"}
+    fit = smf.mixedlm(FORMULA, data, groups=np.ones(len(data)), re_formula="0", vc_formula=vc).fit(reml=True)
     effects = {f["term"]: f for f in ours["fixed_effects"]}
-    names = {
-        "intercept (ioda, first block)": "Intercept",
-        "naive vs ioda": "C(condition, Treatment('ioda'))[T.naive]",
-        "always-project vs ioda": "C(condition, Treatment('ioda'))[T.always-project]",
-        "per block later in the order": "block",
-    }
-    ci = fit.conf_int()
-    for ours_name, theirs in names.items():
-        assert effects[ours_name]["estimate"] == pytest.approx(fit.params[theirs], rel=1e-4)
-        assert effects[ours_name]["se"] == pytest.approx(fit.bse[theirs], rel=1e-3)
-        assert effects[ours_name]["ci95"] == pytest.approx(list(ci.loc[theirs]), rel=1e-3)
+    for ours_name, theirs in NAMES.items():
+        assert effects[ours_name]["estimate"] == pytest.approx(fit.params[theirs], rel=1e-3)
+        assert effects[ours_name]["se"] == pytest.approx(fit.bse[theirs], rel=1e-2)
+    naive = effects["naive vs ioda"]
+    assert naive["df"] == 11 and effects["intercept (ioda, first block)"]["df"] is None  # n − 1 for condition terms
+    q = sps.t.ppf(0.975, 11)
+    assert naive["ci95"] == pytest.approx([naive["estimate"] - q * naive["se"], naive["estimate"] + q * naive["se"]])
+    assert naive["p"] == pytest.approx(2 * sps.t.sf(abs(naive["estimate"] / naive["se"]), 11))
     assert ours["status"] == "ok" and ours["n_obs"] == len(data) and ours["n_groups"] == 12
-    assert effects["naive vs ioda"]["estimate"] > 0  # ioda was simulated 1 s faster
-    assert ours["random_intercept_var"] == pytest.approx(float(fit.cov_re.iloc[0, 0]), rel=1e-3)
+    assert ours["random_effects"] == ["participant", "participant × condition", "layout"]
+    assert naive["estimate"] > 0  # ioda was simulated 1 s faster
+    components = ours["variance_components"]
+    assert components["participant × condition"] > 0.02 and components["layout"] > 0.01
+
+
+def test_the_intercept_only_structure_is_the_one_the_analysis_had() -> None:
+    data = _trials()
+    ours = mixed.mixed_model(data, "time", ["naive", "ioda"], "ioda", random=mixed.INTERCEPT_ONLY, dof="normal")
+    two = data[data["condition"].isin(["naive", "ioda"])]
+    fit = smf.mixedlm(FORMULA, two, groups=two["participant_id"]).fit(reml=True)
+    naive = next(f for f in ours["fixed_effects"] if f["term"] == "naive vs ioda")
+    theirs = "C(condition, Treatment('ioda'))[T.naive]"
+    assert naive["estimate"] == pytest.approx(fit.params[theirs], rel=1e-4)
+    assert naive["se"] == pytest.approx(fit.bse[theirs], rel=1e-3) and naive["df"] is None
+    assert naive["p"] == pytest.approx(fit.pvalues[theirs], rel=1e-3)
 
 
 def test_mixed_model_of_a_balanced_design_recovers_the_mean_difference() -> None:
@@ -167,21 +193,39 @@ def test_mixed_model_of_a_balanced_design_recovers_the_mean_difference() -> None
     assert ours["notes"] == [] and len(ours["fixed_effects"]) == 2  # no block term: a single block
 
 
-def test_mixed_model_reports_singular_and_degenerate_fits() -> None:
+def test_a_planted_condition_effect_is_recovered_within_the_models_interval() -> None:
+    design = Design(means={"naive": 0.5}, layouts=3)
+    data = simulate(design, Components(), 18, np.random.default_rng(2))
+    ours = mixed.mixed_model(data, "y", ["naive", "ioda", "always-project"], "ioda")
+    naive = next(f for f in ours["fixed_effects"] if f["term"] == "naive vs ioda")
+    assert naive["ci95"][0] < 0.5 < naive["ci95"][1] and naive["ci95"][0] > 0
+
+
+def test_mixed_model_reports_singular_degenerate_and_constant_outcomes() -> None:
     data = _trials(seed=1)
     # noise centred within each participant: the participants' levels differ by less than nothing,
-    # so the random-intercept variance lands on its boundary, zero
+    # so the participant variance lands on its boundary, zero
     noise = pd.Series(np.random.default_rng(0).normal(0, 0.3, len(data)))
     noise -= noise.groupby(data["participant_id"]).transform("mean")
     data["flat"] = 5 + (data["condition"] == "naive") * 1.0 + noise
     singular = mixed.mixed_model(data, "flat", ["naive", "ioda", "always-project"], reference="ioda")
-    assert singular["status"] == "singular"
-    assert singular["random_intercept_var"] < 1e-3 * singular["residual_var"]
-    assert "zero" in singular["reason"] and singular["fixed_effects"][1]["se"] is not None
+    assert singular["status"] == "singular" and "participant" in singular["reason"]
+    assert singular["fixed_effects"][1]["se"] is not None
     constant = mixed.mixed_model(data.assign(c=(data["condition"] == "naive") * 1.0), "c", ["naive", "ioda"])
-    assert constant["status"] == "degenerate" and all(f["se"] is None for f in constant["fixed_effects"])
+    assert constant["status"] == "degenerate" and all("se" not in f for f in constant["fixed_effects"])
     one = mixed.mixed_model(data[data["condition"] == "ioda"], "time", ["naive", "ioda"])
     assert one["status"] == "skipped" and one["notes"] == ["no time under naive: left out of the model"]
+
+
+def test_an_outcome_that_never_varies_is_skipped_by_both_models_without_a_warning() -> None:
+    data = _trials(seed=3).assign(success=1.0)  # the all-success pilot
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing may reach stderr
+        logistic = mixed.logistic_mixed_model(data, "success", ["naive", "ioda"], "ioda")
+        linear = mixed.mixed_model(data, "success", ["naive", "ioda"], "ioda")
+        fitted = mixed.mixed_model(_trials(seed=1), "time", ["naive", "ioda", "always-project"], "ioda")
+    assert logistic["status"] == linear["status"] == "skipped" and "1 in every row" in logistic["reason"]
+    assert isinstance(fitted["warnings"], list)  # the fit's own warnings are recorded, not raised
 
 
 def test_logistic_mixed_model_equals_statsmodels_and_finds_the_simulated_direction() -> None:
@@ -190,15 +234,21 @@ def test_logistic_mixed_model_equals_statsmodels_and_finds_the_simulated_directi
     exog = np.column_stack(
         [np.ones(len(data)), data["condition"] == "naive", data["condition"] == "always-project", data["block"]]
     ).astype(float)
-    groups = pd.get_dummies(data["participant_id"]).to_numpy(float)
-    fit = BinomialBayesMixedGLM(data["success"], exog, groups, np.zeros(groups.shape[1], int), vcp_p=1, fe_p=2)
-    fit = fit.fit_vb(rng=0)
+    cells = data["participant_id"].astype(str) + data["condition"]
+    parts = [pd.get_dummies(data[c]).to_numpy(float) for c in ("participant_id", "layout_index")]
+    parts.insert(1, pd.get_dummies(cells).to_numpy(float))
+    ident = np.concatenate([np.full(x.shape[1], i) for i, x in enumerate(parts)])
+    fit = BinomialBayesMixedGLM(data["success"], exog, np.hstack(parts), ident, vcp_p=1, fe_p=2).fit_vb(rng=0)
     assert [f["log_odds"] for f in ours["fixed_effects"]] == pytest.approx(list(fit.fe_mean), rel=1e-6)
     assert [f["sd"] for f in ours["fixed_effects"]] == pytest.approx(list(fit.fe_sd), rel=1e-6)
     naive = ours["fixed_effects"][1]
     assert naive["term"] == "naive vs ioda" and naive["ci95"][1] < 0  # naive succeeds less, clearly
     assert naive["odds_ratio"] == pytest.approx(math.exp(naive["log_odds"]))
-    assert ours["status"] == "ok"
+    assert ours["status"] == "ok" and set(ours["random_effect_sd"]) == {
+        "participant",
+        "participant × condition",
+        "layout",
+    }
 
 
 def test_within_subjects_drops_a_condition_without_values() -> None:

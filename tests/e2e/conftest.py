@@ -12,6 +12,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from sqlalchemy import create_engine
+from sqlalchemy.orm import Session
 
 from tests.server.conftest import ADMIN_TOKEN
 from tests.server.live_server import LiveServer, live_server
@@ -111,6 +113,14 @@ def shots(request: pytest.FixtureRequest, context: object) -> Iterator[Shots]:
                 taker(page, f"failure-{request.node.name}-tab{i + 1}")
             except Exception as exc:  # a crashed page cannot be photographed; say so and go on
                 print(f"no failure screenshot of tab {i + 1}: {exc}")
+
+
+@pytest.fixture
+def db(server: LiveServer) -> Iterator[Session]:
+    engine = create_engine(server.settings.database_url)
+    with Session(engine) as s:
+        yield s
+    engine.dispose()
 
 
 @pytest.fixture

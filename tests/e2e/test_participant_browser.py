@@ -5,251 +5,50 @@ the 3-D canvas → teleop with J/L held, the viser slider and a hold button, plu
 keys → questionnaire (keyboard) → a second teleop trial during which key-to-screen latency is measured →
 questionnaire (mouse) → final questionnaire → completion code. A second test reloads in the middle of a
 teleop trial and then opens a second tab.
-
-Screen geometry: the scene camera looks straight down from ``CAMERA_HEIGHT`` with vertical field of
-view ``CAMERA_FOV``, so a world point (x, y) on the plane maps linearly onto the canvas.
 """
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 import math
 import re
 import statistics
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass
 
+import numpy as np
 import pytest
-from playwright.sync_api import Error as PlaywrightError
-from sqlalchemy import create_engine, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.db.models import Answer, Event, Participant, Prediction, Step, Trial
-from server.scene.render import CAMERA_FOV, CAMERA_HEIGHT
+from server.db.models import Answer, Event, Participant, Prediction
+from server.scene.render import CAMERA_HEIGHT
 from server.scene.server import TAKEN_OVER
+from tests.e2e.browser import (
+    MOVE_PX,
+    RENDERER_JS,
+    SOFTWARE_GL,
+    Canvas,
+    canvas,
+    check_html_page,
+    hold_key,
+    panel,
+    rows,
+    scene_frame,
+    seen_in_panel,
+    steps_of,
+    tab_to,
+    teleop_trials,
+    utc,
+    wait_panel,
+    x_in,
+)
 from tests.e2e.conftest import E2E_STUDY, OUT, Shots
 from tests.server.live_server import LiveServer
 
 SLUG = "browser-e2e"
 CODE = "E2E-DONE-42"
 TELEOP_TEXT = "Steer left and right"
-NAMED_ROLES = ("radio", "textbox", "button", "checkbox", "slider", "spinbutton", "combobox", "link")
 LATENCY_PRESSES = 20
-MOVE_PX = 2.0
-"""The robot counts as moved on screen when its x on the canvas changed by this many pixels (a tick moves ~6)."""
-
-# Pixel helpers, installed in the scene frame. The robot is the only near-black thing on the plane;
-# labels ("goal", "target 1") are near-black too, so the scan is limited to a region that holds none.
-SCENE_JS = """
-(() => {
-  if (window.__e2e) return;
-  const off = document.createElement("canvas");
-  const g = off.getContext("2d", { willReadFrequently: true });
-  window.__e2e = {
-    canvas() {
-      return [...document.querySelectorAll("canvas")].sort((a, b) => b.width * b.height - a.width * a.height)[0];
-    },
-    geometry() {
-      const c = this.canvas();
-      return { w: c.clientWidth, h: c.clientHeight };
-    },
-    read(x0, y0, w, h) {
-      const c = this.canvas();
-      const s = c.width / c.clientWidth;
-      off.width = w; off.height = h;
-      g.drawImage(c, x0 * s, y0 * s, w * s, h * s, 0, 0, w, h);
-      return g.getImageData(0, 0, w, h).data;
-    },
-    robot(region) {
-      const [x0, y0, w, h] = region;
-      const d = this.read(x0, y0, w, h);
-      let sx = 0, sy = 0, n = 0;
-      for (let i = 0; i < w * h; i++) {
-        if (d[4 * i] < 90 && d[4 * i + 1] < 90 && d[4 * i + 2] < 90) { sx += i % w; sy += Math.floor(i / w); n++; }
-      }
-      return n ? { x: x0 + sx / n, y: y0 + sy / n, n } : null;
-    },
-    box() {
-      // Bounding box of everything that differs from the background (the arena and what is on it).
-      const { w, h } = this.geometry();
-      const d = this.read(0, 0, w, h);
-      const bg = [d[4 * (w * 2 + w - 3)], d[4 * (w * 2 + w - 3) + 1], d[4 * (w * 2 + w - 3) + 2]];
-      let x0 = w, y0 = h, x1 = -1, y1 = -1;
-      for (let y = 0; y < h; y += 3) for (let x = 0; x < w; x += 3) {
-        const i = 4 * (y * w + x);
-        if (Math.abs(d[i] - bg[0]) + Math.abs(d[i + 1] - bg[1]) + Math.abs(d[i + 2] - bg[2]) > 12) {
-          if (x < x0) x0 = x; if (x > x1) x1 = x; if (y < y0) y0 = y; if (y > y1) y1 = y;
-        }
-      }
-      return [x0, y0, x1, y1];
-    },
-    watch(region, threshold, timeoutMs) {
-      // From now on, every animation frame: has the robot's x moved by `threshold` pixels?
-      const whole = this.robot(region);
-      this.result = null;
-      if (!whole) return null;
-      // Then only a small window around the robot: reading pixels is slow on a software renderer.
-      region = [Math.round(whole.x - 60), Math.round(whole.y - 50), 120, 100];
-      const base = this.robot(region);
-      const until = performance.now() + timeoutMs;
-      // The check runs after every animation frame's callbacks (a task queued from the frame): the
-      // scene's own render of that frame has run by then, whichever callback was registered first.
-      const check = (ts) => {
-        const p = this.robot(region);
-        if (p && base && Math.abs(p.x - base.x) >= threshold) {
-          this.result = { frameAt: performance.timeOrigin + ts, seenAt: performance.timeOrigin + performance.now(),
-                          dx: p.x - base.x };
-          return;
-        }
-        if (performance.now() > until) { this.result = { timeout: true }; return; }
-        requestAnimationFrame(step);
-      };
-      const step = (ts) => setTimeout(() => check(ts), 0);
-      requestAnimationFrame(step);
-      return base;
-    },
-  };
-})();
-"""
-
-
-SOFTWARE_GL = re.compile("swiftshader|llvmpipe|softpipe|software", re.IGNORECASE)
-RENDERER_JS = """() => {
-  const gl = document.createElement("canvas").getContext("webgl2");
-  const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
-  return gl ? String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER)) : "none";
-}"""
-
-
-# -- helpers --------------------------------------------------------------------------------------
-def scene_frame(page):  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        for frame in page.frames:
-            if "/scene/" in frame.url:
-                return frame
-        time.sleep(0.1)
-    raise AssertionError("the scene iframe never loaded")
-
-
-def panel(page):  # type: ignore[no-untyped-def]
-    return page.frame_locator("iframe#scene")
-
-
-def wait_panel(page, text: str | re.Pattern[str], timeout_s: float = 30) -> None:  # type: ignore[no-untyped-def]
-    panel(page).get_by_text(text).first.wait_for(timeout=timeout_s * 1000)
-
-
-def seen_in_panel(page, text: str | re.Pattern[str], timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
-    try:
-        wait_panel(page, text, timeout_s)
-    except PlaywrightError:
-        return False
-    return True
-
-
-@dataclass
-class Canvas:
-    """The scene canvas on the page, and the world → page mapping of the top-down camera."""
-
-    left: float
-    top: float
-    width: float
-    height: float
-
-    @property
-    def scale(self) -> float:  # pixels per metre
-        return (self.height / 2) / (CAMERA_HEIGHT * math.tan(CAMERA_FOV / 2))
-
-    def to_page(self, x: float, y: float) -> tuple[float, float]:
-        return self.left + self.width / 2 + x * self.scale, self.top + self.height / 2 - y * self.scale
-
-    def to_world(self, px: float, py: float) -> tuple[float, float]:
-        return (px - self.left - self.width / 2) / self.scale, -(py - self.top - self.height / 2) / self.scale
-
-    def region(self, x0: float, x1: float, y0: float, y1: float) -> list[int]:
-        """A world rectangle as [x, y, w, h] in canvas pixels."""
-        (ax, ay), (bx, by) = self.to_page(x0, y1), self.to_page(x1, y0)
-        return [round(ax - self.left), round(ay - self.top), round(bx - ax), round(by - ay)]
-
-
-def canvas(page) -> Canvas:  # type: ignore[no-untyped-def]
-    frame = scene_frame(page)
-    frame.evaluate(SCENE_JS)
-    box = page.locator("iframe#scene").bounding_box()
-    assert box is not None
-    border = page.locator("iframe#scene").evaluate("f => [f.clientLeft, f.clientTop]")
-    geo = frame.evaluate("() => __e2e.geometry()")
-    return Canvas(box["x"] + border[0], box["y"] + border[1], geo["w"], geo["h"])
-
-
-def check_html_page(page, what: str) -> None:  # type: ignore[no-untyped-def]
-    """1280×720 without horizontal scrolling; every control has an accessible name."""
-    widths = page.evaluate("() => [document.documentElement.scrollWidth, document.documentElement.clientWidth]")
-    assert widths[0] <= widths[1], f"{what}: horizontal scroll at 1280×720 ({widths[0]} > {widths[1]} px)"
-    unnamed = page.evaluate(
-        """() => [...document.querySelectorAll("main input, main textarea, main select, main button")]
-        .filter((el) => !(el.labels && el.labels.length) && !el.getAttribute("aria-label")
-                        && !el.getAttribute("aria-labelledby") && !el.textContent.trim())
-        .map((el) => el.outerHTML.slice(0, 120))"""
-    )
-    assert not unnamed, f"{what}: controls without a label: {unnamed}"
-    snapshot = page.locator("main").aria_snapshot()
-    nameless = [
-        line for line in snapshot.splitlines() if re.match(rf"^\s*- ({'|'.join(NAMED_ROLES)})\s*(\[|:|$)", line)
-    ]
-    assert not nameless, f"{what}: the accessibility tree has unnamed controls: {nameless}"
-
-
-def tab_to(page, selector: str, max_tabs: int = 6) -> int:  # type: ignore[no-untyped-def]
-    for n in range(1, max_tabs + 1):
-        page.keyboard.press("Tab")
-        if page.evaluate("(s) => document.activeElement && document.activeElement.matches(s)", selector):
-            return n
-    raise AssertionError(f"{selector} not reached with {max_tabs} Tab presses")
-
-
-def utc(ms: float) -> dt.datetime:
-    return dt.datetime.fromtimestamp(ms / 1000, dt.UTC)
-
-
-@pytest.fixture
-def db(server: LiveServer) -> Iterator[Session]:
-    engine = create_engine(server.settings.database_url)
-    with Session(engine) as s:
-        yield s
-    engine.dispose()
-
-
-def rows(server: LiveServer, db: Session, stmt):  # type: ignore[no-untyped-def]
-    server.platform.writer.flush()
-    db.expire_all()
-    return list(db.scalars(stmt))
-
-
-def steps_of(server: LiveServer, db: Session, trial_id: int) -> list[Step]:
-    return rows(server, db, select(Step).where(Step.trial_id == trial_id).order_by(Step.t))
-
-
-def teleop_trials(server: LiveServer, db: Session, pid: int) -> list[Trial]:
-    stmt = select(Trial).where(Trial.participant_id == pid, Trial.kind == "teleop").order_by(Trial.plan_index)
-    return rows(server, db, stmt)
-
-
-def x_in(steps: list[Step], start: float, end: float) -> set[float]:
-    """The participant's x commands logged between two wall-clock times (seconds since the epoch)."""
-    a, b = utc(start * 1000), utc(end * 1000)
-    return {round(s.user_action[0], 2) for s in steps if a <= s.at <= b and s.user_action}
-
-
-def hold_key(page, key: str, seconds: float) -> tuple[float, float]:  # type: ignore[no-untyped-def]
-    page.keyboard.down(key)
-    start = time.time()
-    time.sleep(seconds)
-    page.keyboard.up(key)
-    return start, time.time()
 
 
 # -- the walk -------------------------------------------------------------------------------------
@@ -274,7 +73,7 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
 
     # Familiarisation: the scene plays the rollouts by itself.
     # At playback speed 4 a rollout lasts about a second: photograph whichever one is on screen.
-    watching = seen_in_panel(page, re.compile("Practice rollout [12] of 2"), 20)
+    watching = seen_in_panel(page, re.compile("Rollout [12] of 2"), 20)
     shots(page, "familiarisation" if watching else "familiarisation-missed")
     assert watching or page.get_by_role("button", name="Continue").is_visible(), "no rollout shown"
     page.get_by_role("button", name="Continue").wait_for()  # both rollouts watched (they take ~1 s each)
@@ -296,11 +95,12 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
     wait_panel(page, "Prediction 2 of 2")
     time.sleep(0.5)
     page.mouse.click(*geo.to_page(*clicks[1]))
-    # The last prediction's "Thanks! Press Next" lasts only until the page's next poll (< 1 s), which
-    # moves on to the instructions because the session has already advanced: no Next to press here.
-    thanks_seen = seen_in_panel(page, "Thanks! Press", 3)
-    shots(page, "prediction-2-thanks" if thanks_seen else "prediction-2-thanks-missed")
-    print(f"\nlast prediction's 'Thanks! Press Next' seen: {thanks_seen}")
+    # No outcome is shown for the last one: a thank-you that stays until Next, as the outcome does.
+    wait_panel(page, "Thanks! Press", 10)
+    time.sleep(1.5)  # nothing moves on by itself
+    assert panel(page).get_by_text("Thanks! Press").first.is_visible()
+    shots(page, "prediction-2-thanks")
+    panel(page).get_by_role("button", name="Next").click()
 
     page.get_by_role("button", name="Continue").wait_for()
     check_html_page(page, "instructions before teleop")
@@ -310,8 +110,10 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
 
     # Teleop, Robot A: keys, the slider, a hold button, then attempts to move the camera.
     wait_panel(page, re.compile(r"^\s*1\s*$"), 15)
+    wait_panel(page, "Time left: 20 s")  # the time limit is on screen before the start, and counts down
     shots(page, "teleop-countdown")
     wait_panel(page, TELEOP_TEXT)
+    wait_panel(page, re.compile(r"Time left: 1[0-9] s"), 10)
     settings = panel(page).locator('[data-testid="floating-panel-handle"] button:has(.tabler-icon-adjustments)')
     assert settings.count() == 1 and settings.is_hidden(), "viser's settings button is there, hidden from participants"
     notice = panel(page).get_by_text("Software WebGL rendering detected")
@@ -322,8 +124,15 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
     geo = canvas(page)
     pid = rows(server, db, select(Participant))[0].id
     windows: dict[str, tuple[float, float]] = {}
-    windows["L"] = hold_key(page, "KeyL", 0.6)
-    windows["J"] = hold_key(page, "KeyJ", 0.6)
+    trial_a = lambda: teleop_trials(server, db, pid)[0].id  # noqa: E731
+
+    def logged(value: float, since: float):  # type: ignore[no-untyped-def]
+        return lambda: value in x_in(steps_of(server, db, trial_a()), since, time.time())
+
+    t0 = time.time()
+    windows["L"] = hold_key(page, "KeyL", 0.6, until=logged(1.0, t0))
+    t0 = time.time()
+    windows["J"] = hold_key(page, "KeyJ", 0.6, until=logged(-1.0, t0))
 
     slider = panel(page).get_by_role("slider").first
     track = panel(page).locator(".mantine-Slider-root").first
@@ -349,10 +158,9 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
 
     camera = camera_check(page, geo, server, shots)
 
-    # "Time is up" stays only until the page's next poll (< 1 s): the session has already moved on.
-    time_up_seen = seen_in_panel(page, "Time is up", 25)
-    shots(page, "teleop-time-up" if time_up_seen else "teleop-time-up-missed")
-    print(f"\n'Time is up' seen: {time_up_seen}")
+    # The trial's outcome is on screen for a moment before the page moves on.
+    wait_panel(page, "Time is up", 25)
+    shots(page, "teleop-time-up")
 
     # Questionnaire after Robot A, keyboard only: Tab into each radio group, arrows to choose.
     page.locator("form#questionnaire").wait_for(timeout=15_000)
@@ -424,6 +232,13 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
     slid = {v for v in x_in(steps_a, *windows["slider"]) if 0.2 < v < 0.95}
     assert slid, f"no step with the slider's value (the slider showed {slider_value})"
     assert all(s.user_action[0] == 0.0 for s in steps_a if s.at < utc(windows["L"][0] * 1000 - 50))
+    # Where a command was logged, the robot moved that way (the positions, not only the step count)
+    for st in steps_a:
+        dx = st.next_state[0] - st.state[0]
+        if abs(st.user_action[0]) > 0.2 and abs(st.state[0]) < 1.95:  # away from the arena's wall
+            assert dx * st.user_action[0] > 0, f"step {st.t}: command {st.user_action[0]} but x moved {dx:+.4f}"
+    moved = np.abs(np.diff([st.next_state[0] for st in steps_a if st.t > 20]))
+    assert (moved > 0).sum() >= 40, "the robot hardly moved in x during the trial"
 
     answers = rows(server, db, select(Answer).where(Answer.participant_id == pid))
     got = {(a.questionnaire, a.item_id): (a.value_number if a.value_text is None else a.value_text) for a in answers}
@@ -436,8 +251,10 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
     assert "connect" in kinds
 
     assert camera["settled_shift_px"] <= 3, f"the camera moved: {camera}"
-    assert latency["moved"] > 0, "the robot never moved on screen after a key press"
-    assert latency["presses"] >= 5, f"only {latency['presses']} presses fitted into the trial"
+    # Every key press moves the robot on screen (a press or two may wait past the watch on a slow frame).
+    assert latency["presses"] >= 10, f"only {latency['presses']} presses fitted into the trial"
+    assert latency["missed"] <= 2, f"{latency['missed']} of {latency['presses']} presses never moved the robot"
+    assert latency["unmoved_in_log"] == 0, f"{latency['unmoved_in_log']} presses left no move in the step log"
 
 
 def camera_check(page, geo: Canvas, server: LiveServer, shots: Shots) -> dict[str, float]:  # type: ignore[no-untyped-def]
@@ -507,10 +324,13 @@ def measure_latency(page, server: LiveServer, db: Session, pid: int, until: floa
         time.sleep(0.2)  # the robot stops, the next watch starts from rest
     steps = steps_of(server, db, teleop_trials(server, db, pid)[1].id)
     server_ms = []
+    unmoved = 0  # presses whose logged steps show no move of the robot in the key's direction
     for key_wall, sign in presses:
         first = next((s for s in steps if s.at >= utc(key_wall) and s.user_action[0] == sign), None)
         if first is not None:
             server_ms.append((first.at - utc(key_wall)).total_seconds() * 1000)
+        if first is None or (first.next_state[0] - first.state[0]) * sign <= 0:
+            unmoved += 1
 
     def summary(values: list[float]) -> dict[str, float | None]:
         if not values:
@@ -527,6 +347,7 @@ def measure_latency(page, server: LiveServer, db: Session, pid: int, until: floa
         "presses": len(presses),
         "moved": len(screen_ms),
         "missed": misses,
+        "unmoved_in_log": unmoved,
         "key_to_screen": summary(screen_ms),
         "key_to_frame_start": summary(frame_ms),
         "key_to_logged_step": summary(server_ms),
@@ -551,7 +372,7 @@ def test_a_reload_resumes_the_teleop_trial_and_a_second_tab_takes_over(
 ) -> None:  # type: ignore[no-untyped-def]
     page = context.new_page()
     page.goto(f"{server.url}/join/{SLUG}")
-    page.get_by_role("button", name="I agree").wait_for()
+    page.get_by_role("button", name="I agree").click()  # the participant exists from consent on
     page.wait_for_function("() => localStorage.getItem('viser-user:ioda-token')")
     token = page.evaluate("() => localStorage.getItem('viser-user:ioda-token')")
     with server.platform.live(token) as live:  # straight to the first teleop trial

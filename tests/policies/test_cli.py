@@ -16,11 +16,12 @@ from tests.cli import ioda, one_line_error
 
 @pytest.fixture(scope="module")
 def tiny_artefacts(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """train → rollouts → fit-ood on a tiny budget, into a private folder."""
+    """train (seeds 0 and 1) → rollouts → fit-ood on a tiny budget, into a private folder."""
     root = tmp_path_factory.mktemp("artefacts")
     env = {"IODA_ARTEFACTS": str(root)}
     for args in (
         ("train", "--variant", "exit-penalty", "--timesteps", "300", "--json"),
+        ("train", "--variant", "exit-penalty", "--timesteps", "300", "--seed", "1"),
         ("rollouts", "--variant", "exit-penalty", "--episodes", "20"),
         ("fit-ood", "--variant", "exit-penalty", "--epochs", "2"),
     ):
@@ -35,6 +36,16 @@ def test_pipeline_commands_fill_the_manifest(tiny_artefacts: Path) -> None:
     assert set(entry["policy"]["libraries"]) >= {"stable-baselines3", "torch", "gymnasium", "numpy"}
     assert entry["history"]["episodes"] == 20
     assert entry["detector"]["quantile"] == 0.99 and "knn_threshold" in entry["detector"]
+    assert set(entry["detector"]["knn_thresholds"]) == {"raw-l1", "goal-relative"}
+    assert entry["history"]["failed_episodes"] == 20 - int(
+        History.load(tiny_artefacts / "exit-penalty" / "history.npz").reached_goal().sum()
+    )
+    # Every command went through every trained seed; seed 1's files sit in its own folder.
+    seed1 = entry["seeds"]["1"]
+    assert seed1["policy"]["seed"] == 1 and seed1["policy"]["file"] == "exit-penalty/seed-1/policy.zip"
+    assert seed1["history"]["policy_sha256"] == seed1["policy"]["sha256"] != entry["policy"]["sha256"]
+    assert seed1["detector"]["history_sha256"] == seed1["history"]["sha256"]
+    assert (tiny_artefacts / "exit-penalty" / "seed-1" / "deep_svdd.npz").exists()
 
 
 def test_simulate_prints_the_measures_as_json(tiny_artefacts: Path) -> None:
@@ -55,6 +66,24 @@ def test_simulate_prints_the_measures_as_json(tiny_artefacts: Path) -> None:
     out = json.loads(proc.stdout)
     assert out["episodes"] == 5
     assert {"success_rate", "time_to_complete_s", "path_length", "expectation_error"} <= set(out)
+    assert {"expectation_error_independent", "ci95", "failures"} <= set(out)
+    assert out["seeds"] == [0, 1] and set(out["per_seed"]) == {"0", "1"}  # default: every shipped seed
+    rates = [out["per_seed"][s]["success_rate"] for s in ("0", "1")]
+    assert out["success_rate"] == pytest.approx(sum(rates) / 2)
+
+
+@pytest.mark.parametrize("condition", ["ioda-mean", "ioda-follow"])
+def test_simulate_runs_the_variants_on_chosen_seeds_and_projections(tiny_artefacts: Path, condition: str) -> None:
+    args = ("simulate", "--condition", condition, "--variant", "exit-penalty", "--episodes", "3")
+    env = {"IODA_ARTEFACTS": str(tiny_artefacts)}
+    proc = ioda(*args, "--policy-seeds", "1", "--projection", "raw-l1", "--json", env=env)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["seeds"] == [1] and out["projection"] == "raw-l1" and out["condition"] == condition
+    text = ioda(*args, env=env)
+    assert text.returncode == 0 and "across seeds [95% CI]" in text.stdout and "seed 1" in text.stdout
+    line = one_line_error(ioda(*args, "--policy-seeds", "0,7", env=env))
+    assert "no policy seed 7" in line and "shipped: 0, 1" in line
 
 
 def _copy(src: Path, dst: Path) -> Path:
@@ -104,10 +133,28 @@ def test_history_of_the_wrong_state_dimension_is_named(tiny_artefacts: Path, tmp
         (("train", "--variant", "sideways"), "invalid choice: 'sideways'"),
         (("simulate", "--condition", "ioda", "--variant", "exit-penalty", "--episodes", "0"), "positive integer"),
         (("bench", "--variant", "nope"), "invalid choice: 'nope'"),
+        (("simulate", "--condition", "ioda", "--variant", "exit-penalty", "--projection", "l7"), "invalid choice"),
+        (("simulate", "--condition", "ioda", "--variant", "exit-penalty", "--policy-seeds", "one"), "policy seeds"),
+        (("figure1", "--policy-seeds", "-3"), "policy seeds"),
+        (("rollouts", "--policy-seeds", "99"), "no policy seed 99"),
+        (("train", "--variant", "exit-penalty", "--seed", "-1"), "cannot be negative"),
     ],
 )
 def test_bad_arguments_get_one_line_and_exit_2(args: tuple[str, ...], needle: str) -> None:
     assert needle in one_line_error(ioda(*args))
+
+
+def test_figure1_json_prints_json_and_writes_both_files(tmp_path: Path) -> None:
+    proc = ioda("figure1", "--out", str(tmp_path), "--episodes", "4", "--policy-seeds", "0", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out == json.loads((tmp_path / "figure1.json").read_text())
+    assert (tmp_path / "figure1.png").stat().st_size > 10_000
+    for key in ("ioda", "naive_exit_penalty", "naive_return_first"):  # the keys it always had, plus per_seed
+        assert out[key]["episodes"] == 4 and out[key]["per_seed"]["0"]["success_rate"] == out[key]["success_rate"]
+    assert len({tuple(row["beyond"]) for row in out["grid"]}) == 4
+    assert {row["condition"] for row in out["grid"]} == {"naive", "ioda", "ioda-mean", "ioda-follow"}
+    assert out["config"]["policy_seeds"] == [0]
 
 
 def test_shipped_manifest_records_what_the_issue_asks() -> None:

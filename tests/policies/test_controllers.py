@@ -13,7 +13,7 @@ from tests.conftest import random_actor
 
 
 def _setup(history: History) -> tuple[Projector, KNNDetector]:
-    projector = Projector(history.states)
+    projector = Projector(history.states, episode=history.episode)
     train, held = history.split(0.2, seed=0)
     detector = KNNDetector(Projector(train.states)).fit_threshold(held.states, 0.99)
     return projector, detector

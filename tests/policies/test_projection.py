@@ -54,3 +54,26 @@ def test_standardising_stops_units_deciding_the_neighbour() -> None:
 def test_bad_configs_are_named(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         Projector(np.zeros((5, 4)), ProjectionConfig(**kwargs))
+
+
+@pytest.mark.parametrize("k", [1, 5, 40])
+def test_k_nearest_states_are_the_brute_force_k_nearest(k: int) -> None:
+    rng = np.random.default_rng(2)
+    states, queries = rng.normal(size=(400, 4)), rng.normal(size=(30, 4)) * 2
+    proj = Projector(states, ProjectionConfig(transform=GOAL_RELATIVE))
+    near = proj.nearest_k(queries, k)
+    assert near.shape == (30, k)
+    for q, idx in zip(queries, near, strict=True):
+        dist = minkowski(proj.embed(states), proj.embed(q), "l1")
+        np.testing.assert_allclose(dist[idx], np.sort(dist)[:k])
+    assert proj.nearest_k(queries[0], 1000).shape == (1, 400)  # never more than D holds
+
+
+def test_successor_stays_within_a_rollout() -> None:
+    episode = np.array([0, 0, 0, 1, 1, 2])
+    proj = Projector(np.arange(24.0).reshape(6, 4), episode=episode)
+    assert proj.successor(np.array([0, 1, 2, 3, 4, 5, -1])).tolist() == [1, 2, -1, 4, -1, -1, -1]
+    with pytest.raises(ValueError, match="without the rollout"):
+        Projector(np.zeros((3, 4))).successor(np.array([0]))
+    with pytest.raises(ValueError, match="2 episode ids for 3 states"):
+        Projector(np.zeros((3, 4)), episode=np.array([0, 0]))

@@ -1,7 +1,7 @@
 """Database fixtures: each test runs on SQLite (a file in tmp_path) and on PostgreSQL (a schema of its own).
 
-PostgreSQL comes from `IODA_TEST_POSTGRES_URL` (scripts/test.sh sets it); its tests skip, saying why, only when the
-variable is unset or the server does not answer.
+PostgreSQL comes from `IODA_TEST_POSTGRES_URL`, else the local server scripts/test.sh uses; its tests skip, saying
+why in the summary, only when that server does not answer.
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ from server.db.models import Study, Trial
 from server.settings import Settings
 
 PG_ENV = "IODA_TEST_POSTGRES_URL"
+PG_LOCAL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+"""The server scripts/test.sh (and CI) uses, tried when the variable is unset: PostgreSQL is never skipped silently."""
 N_ROWS = 4
 _unreachable: dict[str, str | None] = {}  # base URL -> why it cannot be used (None: it answers)
 
@@ -35,9 +37,7 @@ BACKENDS = [
 
 def postgres_base_url() -> str:
     """Return the PostgreSQL test URL, or skip the test with the reason."""
-    base = os.environ.get(PG_ENV, "").strip()
-    if not base:
-        pytest.skip(f"{PG_ENV} is not set: PostgreSQL test skipped")
+    base = os.environ.get(PG_ENV, "").strip() or PG_LOCAL
     if base not in _unreachable:
         probe = create_engine(normalise_url(base), poolclass=NullPool, connect_args={"connect_timeout": 3})
         try:
@@ -50,7 +50,7 @@ def postgres_base_url() -> str:
             probe.dispose()
     reason = _unreachable[base]
     if reason is not None:
-        pytest.skip(f"PostgreSQL at {safe_url(base)} is unreachable ({reason}): PostgreSQL test skipped")
+        pytest.skip(f"PostgreSQL at {safe_url(base)} is unreachable ({reason}; set {PG_ENV}): PostgreSQL test skipped")
     return base
 
 

@@ -141,7 +141,9 @@ BAD_STUDIES = [
     pytest.param("slug: a\nslug: b\n", "duplicate key", id="duplicate-key"),
     pytest.param(DEMO + "colour: red\n", "colour: unknown field", id="unknown-field"),
     pytest.param(DEMO.replace("  time_limit_s: 30", "  time_limt: 30"), "teleop.time_limt", id="unknown-nested"),
-    pytest.param(DEMO.replace("rollouts: 10", "rollouts: -1"), "familiarisation.rollouts", id="bad-value"),
+    pytest.param(DEMO.replace("rollouts: 20", "rollouts: -1"), "familiarisation.rollouts", id="bad-value"),
+    pytest.param(DEMO.replace("robot_speed: 0.4", "robot_speed: 9"), "pace.robot_speed", id="pace-too-fast"),
+    pytest.param(DEMO.replace("robot_speed: 0.4", "robot_speed: 0.01"), "pace.robot_speed", id="pace-too-slow"),
     pytest.param("- just\n- a list\n", "must be a mapping", id="not-a-mapping"),
     pytest.param("", "empty document", id="empty"),
 ]
@@ -307,7 +309,7 @@ def test_export_zip_holds_every_table_as_csv_and_parquet(client: TestClient, adm
         assert len(csv) == len(parquet) == manifest["row_counts"][table] == expected.get(table, len(csv)), table
     steps = pd.read_parquet(io.BytesIO(archive.read("steps.parquet")))
     assert set(steps["participant_id"]) == set(ids)
-    assert set(steps["trial_kind"]) == {"familiarisation", "teleop"}
+    assert set(steps["trial_kind"]) == {"familiarisation", "practice", "teleop"}
     teleop = steps[steps["trial_kind"] == "teleop"]
     assert set(teleop["condition"]) == {"naive", "ioda", "always-project"} and teleop["block"].notna().all()
     assert manifest["study"]["sha256"] == load_study(archive.read("study.yaml").decode()).sha256

@@ -20,14 +20,15 @@ from sqlalchemy import func, select
 
 from policies.users import ScriptedUser, UserConfig
 from server.db import crud
-from server.db.models import Answer, Participant
+from server.db.models import Answer, Event, Participant
 from server.deps import TOKEN_COOKIE
-from server.pages import render_markdown, step_view
+from server.pages import SCENE_PHASES, render_markdown, step_view
 from study.headless import drive_teleop
+from tests.server.conftest import ADMIN_TOKEN
 
 SLUG = "steering-demo"
 CONDITION_NAMES = re.compile(r"\b(naive|ioda|always-project)\b", re.IGNORECASE)
-SCENE = ("familiarisation", "prediction", "teleop")
+SCENE = SCENE_PHASES  # the phases the scene server drives (the practice try among them)
 
 
 # -- helpers ---------------------------------------------------------------------------------------
@@ -69,10 +70,18 @@ def parse(html: str) -> Controls:
     return parser
 
 
-def join(client: TestClient, query: str = "") -> str:
+def join(client: TestClient, query: str = "") -> None:
+    """Open the join link: the browser holds the study's arrival cookie, and no participant exists yet."""
     response = client.get(f"/join/{SLUG}{query}", follow_redirects=False)
     assert response.status_code == 303, response.text
     assert response.headers["location"] == "/session"
+    assert TOKEN_COOKIE not in response.cookies
+
+
+def consent(client: TestClient, query: str = "") -> str:
+    """Open the join link and consent: the participant's token (their seat is taken now)."""
+    join(client, query)
+    assert client.post("/api/session/consent").status_code == 200
     return client.cookies[TOKEN_COOKIE]
 
 
@@ -100,7 +109,7 @@ def answers_for(state: dict[str, Any]) -> dict[str, object]:
     return out
 
 
-def advance_to(client: TestClient, token: str, phase: str) -> dict[str, Any]:
+def advance_to(client: TestClient, phase: str) -> dict[str, Any]:
     """Walk the flow (questionnaires answered) until the participant is at ``phase``."""
     state = client.get("/api/session").json()
     while state["phase"] != phase:
@@ -109,7 +118,7 @@ def advance_to(client: TestClient, token: str, phase: str) -> dict[str, Any]:
         elif state["phase"] == "instructions":
             state = client.post("/api/session/continue").json()
         elif state["phase"] in SCENE:
-            drive_scene(client, token)
+            drive_scene(client, client.cookies[TOKEN_COOKIE])
             state = client.get("/api/session").json()
         elif state["phase"] in ("questionnaire", "final_questionnaire"):
             state = client.post("/api/session/answers", json=answers_for(state)).json()
@@ -135,10 +144,15 @@ def test_join_sets_an_httponly_cookie_records_prolific_ids_and_resumes(client: T
     response = client.get(f"/join/{SLUG}?PROLIFIC_PID=pid-1&STUDY_ID=st-1&SESSION_ID=se-1", follow_redirects=False)
     assert response.status_code == 303 and response.headers["location"] == "/session"
     cookie = response.headers["set-cookie"].lower()
+    assert "ioda_arrival=" in cookie and "httponly" in cookie and "samesite=lax" in cookie and "path=/" in cookie
+    assert count(client, Participant) == 0  # a bare join link holds no seat
+    consented = client.post("/api/session/consent")
+    cookie = consented.headers["set-cookie"].lower()
     assert f"{TOKEN_COOKIE}=" in cookie and "httponly" in cookie and "samesite=lax" in cookie and "path=/" in cookie
     token = client.cookies[TOKEN_COOKIE]
     row = participant(client, token)
     assert (row.prolific_pid, row.prolific_study_id, row.prolific_session_id) == ("pid-1", "st-1", "se-1")
+    assert row.seat_index == 0 and consented.json()["phase"] == "instructions"
 
     # The same browser again, with or without its Prolific id: the same participant, no new cookie.
     for query in ("", "?PROLIFIC_PID=pid-1&STUDY_ID=st-1&SESSION_ID=se-1"):
@@ -154,6 +168,21 @@ def test_join_sets_an_httponly_cookie_records_prolific_ids_and_resumes(client: T
     assert count(client, Participant) == 1
 
 
+def test_a_hundred_bare_join_links_leave_the_latin_square_as_it_was(client: TestClient) -> None:
+    """Link previewers, crawlers and double clicks: cookie-less GETs create nothing and take no seat."""
+    admin = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
+    before = client.get(f"/admin/studies/{SLUG}/cells", headers=admin).json()
+    for _ in range(100):
+        client.cookies.clear()
+        assert client.get(f"/join/{SLUG}", follow_redirects=False).status_code == 303
+        assert client.get("/session").status_code == 200  # the consent page, as a person would see it
+    client.cookies.clear()
+    assert client.get(f"/admin/studies/{SLUG}/cells", headers=admin).json() == before
+    assert count(client, Participant) == 0
+    consent(client)  # the first person who consents takes the first seat
+    assert participant(client, client.cookies[TOKEN_COOKIE]).seat_index == 0
+
+
 def test_join_pages_for_unknown_studies_and_bad_links(client: TestClient) -> None:
     missing = client.get("/join/no-such-study", follow_redirects=False)
     assert missing.status_code == 404 and "Study not found" in missing.text
@@ -166,7 +195,7 @@ def test_join_pages_for_unknown_studies_and_bad_links(client: TestClient) -> Non
 
 # -- the flow --------------------------------------------------------------------------------------
 def test_whole_flow_reaches_the_completion_code_with_blind_labels_only(client: TestClient) -> None:
-    token = join(client)
+    join(client)
     seen: list[str] = []  # every JSON body and page, checked for condition names at the end
     phases: list[str] = []
     state = client.get("/api/session").json()
@@ -189,7 +218,7 @@ def test_whole_flow_reaches_the_completion_code_with_blind_labels_only(client: T
             state = client.post("/api/session/continue", params={"offset": offset}).json()
         elif state["phase"] in SCENE:
             assert state["scene"] and 'iframe id="scene"' in page.text
-            drive_scene(client, token)
+            drive_scene(client, client.cookies[TOKEN_COOKIE])
             state = client.get("/api/session").json()
         elif state["phase"] in ("questionnaire", "final_questionnaire"):
             assert len(doc.controls) >= len(state["page"]["items"])  # every item has its labelled controls
@@ -206,6 +235,7 @@ def test_whole_flow_reaches_the_completion_code_with_blind_labels_only(client: T
     done = client.get("/session").text
     assert 'id="completion-code"' in done and "IODADEMO" in done and 'data-action="copy"' in done
     assert phases.count("questionnaire") == 3 and "final_questionnaire" in phases
+    token = client.cookies[TOKEN_COOKIE]
     assert participant(client, token).status == "completed"
     assert count(client, Answer) == 3 * (2 + 6) + 2
     for text in seen:
@@ -214,21 +244,34 @@ def test_whole_flow_reaches_the_completion_code_with_blind_labels_only(client: T
     assert client.post("/api/session/continue").status_code == 409
 
 
-def test_decline_ends_politely_and_frees_the_seat(client: TestClient) -> None:
-    token = join(client)
+def test_decline_ends_politely_and_takes_no_seat(client: TestClient) -> None:
+    join(client)
     state = client.post("/api/session/decline", params={"html": True}).json()
     assert state["phase"] == "ended" and "chose not to take part" in state["html"]
-    assert participant(client, token).status == "abandoned"
+    assert count(client, Participant) == 0  # nobody was created: a visitor who declines leaves an anonymous record
+    with client.app.state.platform.sessions() as s:  # type: ignore[attr-defined]
+        events = s.scalars(select(Event).where(Event.kind == "declined")).all()
+        assert [(e.participant_id, e.detail["study"]) for e in events] == [(None, SLUG)]
+    assert client.post("/api/session/consent").status_code == 401  # the link's cookie is gone with the decline
+    consent(client)  # opening the link again is a fresh start
+    assert client.get("/api/session").json()["phase"] == "instructions"
+
+
+def test_a_participant_who_declines_frees_their_seat(client: TestClient) -> None:
+    """A participant created at consent-less step (an experimenter's preview, the API) declining: seat reopened."""
+    platform = client.app.state.platform  # type: ignore[attr-defined]
+    row = platform.join(SLUG)
+    client.cookies.set(TOKEN_COOKIE, row.token)
+    state = client.post("/api/session/decline").json()
+    assert state["phase"] == "ended" and participant(client, row.token).status == "abandoned"
     assert client.get("/api/session").json()["phase"] == "ended"
     assert "chose not to take part" in client.get("/session").text
     assert client.post("/api/session/consent").status_code == 410  # gone: the seat is offered again
-    # Joining again from this browser (no Prolific id) is a fresh start with a new seat.
-    assert join(client) != token and client.get("/api/session").json()["phase"] == "consent"
+    assert platform.join(SLUG).seat_index == row.seat_index
 
 
 def test_an_idle_participant_swept_away_sees_that_the_session_ended(client: TestClient) -> None:
-    token = join(client)
-    client.post("/api/session/consent")
+    token = consent(client)
     assert client.app.state.platform.sweep_abandoned(dt.timedelta(0)) == [participant(client, token).id]  # type: ignore[attr-defined]
     state = client.get("/api/session").json()
     assert state["phase"] == "ended" and state["page"]["heading"] == "This session has ended"
@@ -258,7 +301,7 @@ def test_missing_or_invalid_token_is_401(client: TestClient, method: str, path: 
 
 def test_stale_posts_are_409(client: TestClient) -> None:
     join(client)
-    assert client.post("/api/session/continue").status_code == 409  # at consent
+    assert client.post("/api/session/continue").status_code == 409  # at consent: no participant yet
     assert client.post("/api/session/answers", json={}).status_code == 409
     assert client.post("/api/session/consent", params={"offset": 5}).status_code == 409  # another tab's step
     assert client.post("/api/session/consent", params={"offset": 0}).status_code == 200
@@ -268,8 +311,8 @@ def test_stale_posts_are_409(client: TestClient) -> None:
 
 
 def test_bad_answers_are_refused_naming_the_item_and_nothing_is_written(client: TestClient) -> None:
-    token = join(client)
-    state = advance_to(client, token, "questionnaire")
+    consent(client)
+    state = advance_to(client, "questionnaire")
     good = answers_for(state)
     before = count(client, Answer)
     for bad, item in [
@@ -327,8 +370,8 @@ def test_static_assets_are_served(client: TestClient) -> None:
 
 
 def test_long_poll_answers_when_the_scene_moves_the_session_on(client: TestClient) -> None:
-    token = join(client)
-    state = advance_to(client, token, "familiarisation")
+    token = consent(client)
+    state = advance_to(client, "familiarisation")
     at = state["offset"]
     platform = client.app.state.platform  # type: ignore[attr-defined]
 

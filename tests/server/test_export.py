@@ -20,6 +20,7 @@ from server.db.migrate import upgrade
 from server.db.models import Answer, Prediction, Step, Trial
 from server.db.writer import RecordWriter
 from server.platform import Platform
+from study.definition import load_study
 from study.headless import ScriptedParticipantConfig, run_participant
 from tests.server.conftest import BACKENDS, DEMO_STUDY, isolated_postgres_url
 
@@ -142,7 +143,8 @@ def test_steps_and_predictions_are_placed_in_the_participants_plan(ran: Ran) -> 
     assert set(teleop["layout_index"]) == {0, 1, 2}
     assert (teleop["trial_number"] == teleop["block"] * 3 + teleop["layout_index"]).all()
     familiar = frames["steps"][frames["steps"]["trial_kind"] == "familiarisation"]
-    assert familiar["condition"].isna().all() and set(familiar["trial_number"]) == set(range(10))
+    rollouts = load_study(DEMO_STUDY).familiarisation.rollouts
+    assert familiar["condition"].isna().all() and set(familiar["trial_number"]) == set(range(rollouts))
 
     predictions = frames["predictions"]
     assert len(predictions) == 2 * 6 * 3  # six declared trials, each once per condition

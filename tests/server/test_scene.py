@@ -81,10 +81,10 @@ def test_a_second_tab_takes_over_and_the_first_is_told(server: LiveServer) -> No
         live.session.accept()  # consent
         live.session.accept()  # instructions
     first = _client(server, row.token)
-    assert first.wait_text("Practice rollout 1", 15)
+    assert first.wait_text("Rollout 1 of", 15)
     second = _client(server, row.token)
     assert first.wait_text(TAKEN_OVER, 15)
-    assert second.wait_text("Practice rollout", 15)
+    assert second.wait_text("Rollout ", 15)
     first.close()
     second.close()
 

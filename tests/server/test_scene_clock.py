@@ -34,6 +34,15 @@ def _trial(i: int, seconds: float = 30.0) -> TeleopTrial:
     )
 
 
+def _until(predicate, timeout: float = 15.0) -> bool:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def test_a_round_steps_everyone_and_drops_only_the_failing_or_departed() -> None:
     clock = Clock(50)
     shown: dict[int, list[int]] = {i: [] for i in range(4)}
@@ -50,15 +59,16 @@ def test_a_round_steps_everyone_and_drops_only_the_failing_or_departed() -> None
     try:
         for i, trial in enumerate(trials):
             clock.add(i, Job(trial, lambda i=i: command(i), lambda record, view, i=i: shown[i].append(record.t)))
-        time.sleep(0.4)
+        # Conditions, not sleeps: a busy machine ticks late, never wrongly.
+        assert _until(lambda: len(shown[2]) >= 5), "the clock never ticked"
         gone.set()
-        time.sleep(0.4)
+        departed = len(shown[2])
+        assert _until(lambda: min(len(shown[0]), len(shown[3])) >= departed + 20), "the others stopped"
     finally:
         clock.stop()
     assert shown[1] == [], "a job whose command raises is dropped"
-    assert len(shown[0]) >= 20 and len(shown[3]) >= 20, "the others kept their 50 Hz"
     assert shown[0] == list(range(1, len(shown[0]) + 1)), "no step skipped or repeated"
-    assert 5 <= len(shown[2]) < len(shown[0]), "a departed participant is dropped, the rest go on"
+    assert departed <= len(shown[2]) <= departed + 1, "a departed participant is dropped, the rest go on"
 
 
 def test_a_finished_trial_leaves_the_clock_and_remove_waits_out_a_round() -> None:
@@ -67,7 +77,7 @@ def test_a_finished_trial_leaves_the_clock_and_remove_waits_out_a_round() -> Non
     try:
         clock.add(0, Job(short, lambda: np.zeros(2), lambda record, view: None))
         clock.add(1, Job(long, lambda: np.zeros(2), lambda record, view: None))
-        time.sleep(0.5)
+        assert _until(lambda: short.done)  # 10 ticks at 50 Hz: 0.2 s on a quiet machine, longer on a busy one
         assert short.outcome == "timeout" and short.t == short.max_steps == 10
         clock.remove(1)
         t = long.t

@@ -15,8 +15,10 @@ REPO = Path(__file__).resolve().parents[2]
 @pytest.mark.parametrize("package", ["server", "server.db"])
 def test_every_exported_name_resolves(package: str) -> None:
     module = importlib.import_module(package)
-    for name in module.__all__:
-        assert getattr(module, name) is not None, name
+    for name in module.__all__:  # the lazy re-export gives the defining module's own object
+        value = getattr(module, name)
+        home = sys.modules[getattr(value, "__module__", package)]
+        assert home.__name__.startswith(package) and vars(home).get(name, value) is value, name
     with pytest.raises(AttributeError):
         module.no_such_name  # noqa: B018
 

@@ -28,10 +28,22 @@ def test_a_full_headless_study_leaves_the_expected_rows(db_url: str) -> None:
         kinds = Counter(c.execute(select(Trial.kind)).scalars().all())
         assert kinds["familiarisation"] == n * definition.familiarisation.rollouts
         assert kinds["teleop"] == n * conditions * len(definition.teleop.trials)
+        assert kinds["practice"] == n  # the demo's practice try, once per participant
         assert count(Prediction) == n * conditions * len(definition.predictions)
-        # One row per step of every rollout shown and every teleop trial, none missing.
-        trial_steps = c.execute(select(Trial.id, func.count(Step.id)).join(Step).group_by(Trial.id)).all()
-        assert len(trial_steps) == kinds["familiarisation"] + kinds["teleop"]
+        # One row per step of every rollout shown and every teleop and practice trial, none missing: every
+        # trial's steps are t = 1..last, with no gap and no repeat, and a trial that timed out ran to its limit.
+        steps = c.execute(select(Trial.id, Trial.kind, Trial.outcome, Step.t).join(Step).order_by(Trial.id, Step.t))
+        by_trial: dict[int, tuple[str, str, list[int]]] = {}
+        for trial_id, kind, outcome, t in steps:
+            by_trial.setdefault(trial_id, (kind, outcome, []))[2].append(t)
+        assert len(by_trial) == kinds["familiarisation"] + kinds["teleop"] + kinds["practice"]
+        for trial_id, (kind, outcome, ts) in by_trial.items():
+            assert ts == list(range(1, len(ts) + 1)), f"trial {trial_id} ({kind}): steps {ts[:3]}…{ts[-3:]}"
+            limit = definition.teleop.time_limit_s * definition.control_rate_hz
+            if kind == "teleop" and outcome == "timeout":
+                assert len(ts) == limit, f"trial {trial_id} timed out after {len(ts)} of {limit} steps"
+            if kind == "teleop":
+                assert len(ts) <= limit
         assert count(Answer) > 0
         orders = c.execute(select(Participant.seat_index, Participant.condition_order)).all()
         cells = Counter(seat % square_size(conditions) for seat, _ in orders)

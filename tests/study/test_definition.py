@@ -93,6 +93,19 @@ BAD_FIELDS: list[tuple[str, Any, str]] = [
     ("completion", {"redirect_url": "prolific"}, "completion.redirect_url"),
     ("completion", {"code": "has space"}, "completion.code"),
     ("conditons", ["ioda"], "conditons"),
+    # the pace: a speed outside 0.1-2 m/s, or one that makes a tick longer than 0.1 m (or shorter than 5 mm)
+    ("pace", {"robot_speed": 0}, "pace.robot_speed"),
+    ("pace", {"robot_speed": 5.0}, "pace.robot_speed"),
+    ("pace", {"robot_speed": math.nan}, "pace.robot_speed"),
+    ("pace", {"robot_speed": "slow"}, "pace.robot_speed"),
+    ("pace", {"speed": 0.4}, "pace.speed"),
+    ("control_rate_hz", 5, "pace.robot_speed"),  # 1 m/s at 5 Hz: 0.2 m a tick
+    ("vocabulary", {"subgoal": ""}, "vocabulary.subgoal"),
+    ("vocabulary", {"target": "flag"}, "vocabulary.target"),
+    # the practice try lies inside the workspace, so it shows only familiar behaviour
+    ("teleop.practice", {"start": [1.5, -0.8], "goal": [0.0, 0.7]}, "teleop.practice.start"),
+    ("teleop.practice", {"start": [0, -0.8], "goal": [0, 0.7], "subgoals": [[1.4, 0]]}, "teleop.practice.subgoals[0]"),
+    ("teleop.practice", {"start": [0.0, -0.8], "goal": [0.0, 0.7], "time_limit_s": 0}, "teleop.practice.time_limit_s"),
 ]
 
 
@@ -180,7 +193,7 @@ def test_demo_loads_from_path(demo_path: Path, as_str: bool) -> None:
     assert study.conditions == ("naive", "ioda", "always-project")
     assert study.policy_variant == "return-first"
     assert study.user_axes == ("x",)
-    assert study.familiarisation.rollouts == 10
+    assert study.familiarisation.rollouts == 20 and study.pace.robot_speed == 0.4
     assert len(study.teleop.trials) == 3
     assert any(max(abs(c) for c in t.start) > WORKSPACE for t in study.predictions)
     assert study.completion.code is not None

@@ -43,6 +43,7 @@ def test_counts(demo: StudyDefinition, seat: int) -> None:
         "instructions": 3,
         "familiarisation": demo.familiarisation.rollouts,
         "prediction": 6 * n_cond,
+        "practice": 1,
         "teleop": n_trials * n_cond,
         "questionnaire": n_cond,
         "final_questionnaire": 1,
@@ -50,6 +51,11 @@ def test_counts(demo: StudyDefinition, seat: int) -> None:
     }
     assert plan[0].phase == "consent"
     assert plan[-1].phase == "done"
+    # the practice try comes right after the teleop instructions, before the first block's first trial
+    practice = next(i for i, step in enumerate(plan) if step.phase == "practice")
+    assert plan[practice - 1].payload.for_phase == "teleop"  # type: ignore[union-attr]
+    assert plan[practice + 1].phase == "teleop" and plan[practice + 1].index == 0
+    assert plan[practice].condition is None and plan[practice].label is None
 
 
 @pytest.mark.parametrize("seat", range(6))
@@ -64,11 +70,11 @@ def test_phase_indices_are_contiguous_and_unique(demo: StudyDefinition, seat: in
 def test_phase_order(demo: StudyDefinition) -> None:
     plan = build_plan(demo, condition_order(demo, 0))
     first = {phase: next(i for i, s in enumerate(plan) if s.phase == phase) for phase in PHASES}
-    assert first["consent"] < first["familiarisation"] < first["prediction"] < first["teleop"]
+    assert first["consent"] < first["familiarisation"] < first["prediction"] < first["practice"] < first["teleop"]
     assert first["teleop"] < first["questionnaire"] < first["final_questionnaire"] < first["done"]
     # each phase's instructions come right before it
     for phase in ("familiarisation", "prediction", "teleop"):
-        before = plan[first[phase] - 1]
+        before = plan[first["practice" if phase == "teleop" else phase] - 1]  # the practice try opens teleop
         assert isinstance(before.payload, InstructionPage)
         assert before.payload.for_phase == phase
         assert before.payload.text == getattr(demo.instructions, phase)
@@ -80,7 +86,7 @@ def test_progress_labels(demo: StudyDefinition) -> None:
     order = condition_order(demo, 3)
     plan = build_plan(demo, order)
     by_phase = {phase: [s.progress for s in plan if s.phase == phase] for phase in PHASES}
-    assert by_phase["familiarisation"][1] == "Practice rollout 2 of 10"
+    assert by_phase["familiarisation"][1] == f"Rollout 2 of {demo.familiarisation.rollouts}"
     assert by_phase["prediction"][2] == "Prediction 3 of 18"
     assert by_phase["teleop"][:4] == [
         "Robot A — trial 1 of 3",
@@ -160,8 +166,8 @@ def test_familiarisation_rollouts(demo: StudyDefinition) -> None:
     steps = [s for s in build_plan(demo, list(CONDITIONS)) if s.phase == "familiarisation"]
     rollouts = [s.payload for s in steps if isinstance(s.payload, Rollout)]
     assert len(rollouts) == len(steps)
-    assert [r.number for r in rollouts] == list(range(10))
-    assert len({r.seed for r in rollouts}) == 10
+    assert [r.number for r in rollouts] == list(range(demo.familiarisation.rollouts))
+    assert len({r.seed for r in rollouts}) == demo.familiarisation.rollouts
     assert all(r.show_trails == demo.familiarisation.show_trails for r in rollouts)
     again = [s.payload for s in build_plan(demo, list(CONDITIONS)) if s.phase == "familiarisation"]
     assert again == rollouts  # every participant watches the same rollouts

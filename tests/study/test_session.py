@@ -22,7 +22,7 @@ DEMO = Path(__file__).resolve().parents[2] / "frontend_assets" / "studies" / "de
 @pytest.fixture(scope="module")
 def demo():  # type: ignore[no-untyped-def]
     definition = load_study(DEMO)
-    return definition, StudyTask.load(definition.policy_variant, definition.user_axes)
+    return definition, StudyTask.of(definition)
 
 
 def _session(demo, store: MemoryStore, pid: int = 1, seat: int = 0) -> ParticipantSession:  # type: ignore[no-untyped-def]
@@ -41,7 +41,10 @@ def test_scripted_participant_walks_the_whole_study(demo) -> None:  # type: igno
     assert kinds.count("familiarisation") == n_fam
     assert kinds.count("teleop") == len(definition.teleop.trials) * len(definition.conditions)
     assert len(store.predictions) == len(definition.predictions) * len(definition.conditions)
-    assert len(session.participant.watched) == len(set(session.participant.watched)) <= n_fam
+    watched = session.participant.watched
+    shown = [t["layout"]["episode"] for t in store.trials.values() if t["kind"] == "familiarisation"]
+    assert watched and len(watched) == len(set(watched)) <= n_fam  # a D, and each episode in it once
+    assert watched == list(dict.fromkeys(shown))  # exactly the rollouts shown, in the order shown
     teleop_ids = {tid for tid, t in store.trials.items() if t["kind"] == "teleop"}
     steps = [r for r in store.steps.records if r.trial_id in teleop_ids]
     assert steps and all(r.condition in definition.conditions for r in steps)
@@ -70,7 +73,7 @@ def test_teleop_resumes_from_its_last_logged_step(demo) -> None:  # type: ignore
 
 def test_actions_out_of_turn_and_bad_answers_are_refused(demo) -> None:  # type: ignore[no-untyped-def]
     session = _session(demo, MemoryStore())
-    with pytest.raises(SessionError, match="needs a teleop step"):
+    with pytest.raises(SessionError, match="needs a teleop or practice step"):
         session.start_teleop()
     while session.step.phase != "prediction":
         session.finish_rollout() if session.step.phase == "familiarisation" else session.accept()
@@ -79,7 +82,7 @@ def test_actions_out_of_turn_and_bad_answers_are_refused(demo) -> None:  # type:
     while session.step.phase != "questionnaire":
         if session.step.phase == "prediction":
             session.submit_prediction([0.0, 0.0])
-        elif session.step.phase == "teleop":
+        elif session.step.phase in ("practice", "teleop"):
             trial = session.start_teleop()
             while not trial.done:
                 trial.tick([0.0, 0.0])
@@ -102,3 +105,21 @@ def test_a_prediction_answered_before_a_reload_is_kept_once(demo) -> None:  # ty
     again.submit_prediction([0.9, 0.9])
     assert len(store.predictions) == 1 and store.predictions[0]["clicked"] == [0.1, 0.2]
     assert first.error == pytest.approx(store.predictions[0]["error"])
+
+
+def test_iodas_history_is_exactly_the_rollouts_the_participant_watched(demo) -> None:  # type: ignore[no-untyped-def]
+    _, task = demo
+    store = MemoryStore()
+    session = _session(demo, store)
+    with pytest.raises(ValueError, match="watched no rollout"):
+        session.task.controller("ioda", session.participant.watched)  # before familiarisation: no D at all
+    skip_to(session, "prediction")
+    watched = session.participant.watched
+    assert watched, "familiarisation left no rollout in D"
+    h = task.bundle.history
+    controller = task.controller("ioda", watched)
+    np.testing.assert_array_equal(controller.projector.states, h.states[np.isin(h.episode, watched)])
+    assert len(controller.projector.states) == sum(int((h.episode == e).sum()) for e in watched)
+    # and never a state of a rollout they did not watch
+    unseen = {tuple(row) for row in h.states[~np.isin(h.episode, watched)]}
+    assert not unseen & {tuple(row) for row in controller.projector.states}

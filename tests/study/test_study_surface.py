@@ -16,10 +16,14 @@ from study.definition import StudyDefinitionError, load_study
 FORBIDDEN = ("fastapi", "sqlalchemy", "viser", "uvicorn", "torch", "gymnasium", "policies", "server")
 
 
-def test_all_names_resolve() -> None:
-    assert sorted(study.__all__) == sorted(set(study.__all__))
+def test_the_surface_re_exports_the_study_modules_own_names() -> None:
+    """Each public name is listed once and is the very object its study module defines (no stale alias)."""
+    assert len(study.__all__) == len(set(study.__all__))
+    modules = [vars(sys.modules[m]) for m in ("study.definition", "study.design", "study.plan")]
     for name in study.__all__:
-        assert getattr(study, name) is not None
+        homes = [m for m in modules if name in m]
+        assert homes, f"{name} is not defined by any study module"
+        assert all(m[name] is getattr(study, name) for m in homes), name
 
 
 def test_import_is_framework_free() -> None:

@@ -1,0 +1,273 @@
+"""A logged trial as the replay needs it, from a study database (the platform's own, or an imported backup that this
+server never wrote) or from an export zip; and the list of a source's trials.
+
+Databases are read through the reflected schema (:mod:`analysis.database`), so a backup of an older revision reads
+too; exports through :func:`analysis.exported.read_export`. Both give the same :class:`TrialLog`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import func, select
+from sqlalchemy.engine import Connection
+
+from analysis.database import Schema
+from analysis.tables import STATE
+from policies.envs import SPEC
+from policies.partition import AXES
+from study.definition import StudyDefinition, StudyDefinitionError, load_study
+
+AXIS_NAMES = tuple(AXES)
+
+
+@dataclass
+class TrialLog:
+    """One trial and its steps in order of ``t`` (arrays of the steps that are in the log; gaps are where t jumps)."""
+
+    trial_id: int
+    participant_id: int
+    kind: str
+    condition: str | None
+    block: int | None
+    outcome: str | None
+    start: tuple[float, float]
+    goal: tuple[float, float]
+    subgoals: list[tuple[float, float]]
+    study_yaml: str
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    position: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    """The robot after each step (its ``next_state``, else its ``state``)."""
+    user: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    policy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    ood: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    score: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    imagined: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    """Where the imagined state puts the robot (NaN where the policy acted on the real state)."""
+    prediction: dict[str, Any] | None = None
+    """A prediction trial's row: ``shown`` (x, y), ``command``, ``clicked``, ``true``, ``steps_ahead``, ``error``."""
+
+    @cached_property
+    def definition(self) -> StudyDefinition | None:
+        try:
+            return load_study(self.study_yaml)
+        except StudyDefinitionError:
+            return None
+
+    @property
+    def user_axis(self) -> int:
+        """The participant's axis (x by default), for the command arrow and the timeline."""
+        axes = self.definition.user_axes if self.definition else ("x",)
+        return AXIS_NAMES.index(axes[0])
+
+    @property
+    def words(self) -> tuple[str, str]:
+        v = self.definition.vocabulary if self.definition else None
+        return (v.subgoal, v.goal) if v else ("checkpoint", "goal")
+
+    def gaps(self) -> list[tuple[int, int]]:
+        """Missing step numbers as inclusive ranges: before the first logged step, and wherever ``t`` jumps."""
+        if not len(self.t):
+            return []
+        ts = [0, *self.t.tolist()]
+        return [(a + 1, b - 1) for a, b in itertools.pairwise(ts) if b - a > 1]
+
+    def reached(self) -> list[int | None]:
+        """For each subgoal, the index of the first step that reached it (None: never)."""
+        out: list[int | None] = []
+        for sg in self.subgoals:
+            near = np.flatnonzero(np.linalg.norm(self.position - np.asarray(sg), axis=1) <= SPEC.subgoal_tolerance)
+            out.append(int(near[0]) if len(near) else None)
+        return out
+
+
+def _xy(values: Any) -> tuple[float, float] | None:
+    if values is None or (isinstance(values, float) and math.isnan(values)):
+        return None
+    return float(values[0]), float(values[1])
+
+
+def _layout(raw: Any) -> tuple[tuple[float, float], tuple[float, float], list[tuple[float, float]]]:
+    layout = raw if isinstance(raw, dict) else json.loads(raw or "{}")
+    start = _xy(layout.get("start")) or (0.0, 0.0)
+    goal = _xy(layout.get("goal")) or (0.0, 0.0)
+    return start, goal, [s for s in (_xy(v) for v in layout.get("subgoals") or []) if s is not None]
+
+
+def _vectors(rows: list[Any], width: int) -> np.ndarray:
+    return np.array([[np.nan] * width if r is None else list(r)[:width] for r in rows], float).reshape(-1, width)
+
+
+# -- a study database ------------------------------------------------------------------------------
+def db_trials(conn: Connection, participant_id: int | None = None) -> list[dict[str, Any]]:
+    """Every trial of the database (or of one participant), with its study, participant and step count."""
+    s = Schema.of(conn)
+    counts = select(s.step.c.trial_id, func.count().label("n")).group_by(s.step.c.trial_id).subquery()
+    query = (
+        select(s.trial, s.study.c.slug, func.coalesce(counts.c.n, 0).label("n_steps"))
+        .join(s.participant, s.participant.c.id == s.trial.c.participant_id)
+        .join(s.study, s.study.c.id == s.participant.c.study_id)
+        .outerjoin(counts, counts.c.trial_id == s.trial.c.id)
+        .order_by(s.trial.c.participant_id, s.trial.c.plan_index)
+    )
+    if participant_id is not None:
+        query = query.where(s.trial.c.participant_id == participant_id)
+    fields = ("id", "participant_id", "plan_index", "kind", "condition", "block", "outcome", "slug", "n_steps")
+    return [{f: r._mapping[f] for f in fields} for r in conn.execute(query)]
+
+
+def db_trial(conn: Connection, trial_id: int) -> TrialLog | None:
+    """The trial ``trial_id`` of the database with all its steps, or None."""
+    s = Schema.of(conn)
+    row = conn.execute(
+        select(s.trial, s.study.c.definition_yaml)
+        .join(s.participant, s.participant.c.id == s.trial.c.participant_id)
+        .join(s.study, s.study.c.id == s.participant.c.study_id)
+        .where(s.trial.c.id == trial_id)
+    ).first()
+    if row is None:
+        return None
+    start, goal, subgoals = _layout(row.layout)
+    log = TrialLog(
+        row.id,
+        row.participant_id,
+        row.kind,
+        row.condition,
+        row.block,
+        row.outcome,
+        start,
+        goal,
+        subgoals,
+        row.definition_yaml,
+    )
+    st = s.step.c
+    steps = conn.execute(
+        select(
+            st.t.label("n"),
+            st.state,
+            st.next_state,
+            st.user_action,
+            st.policy_action,
+            st.ood,
+            st.ood_score,
+            st.imagined_state,
+        )
+        .where(st.trial_id == trial_id)
+        .order_by(st.t)
+    ).all()
+    fill(
+        log,
+        t=[r.n for r in steps],
+        position=_vectors([r.next_state or r.state for r in steps], 2),
+        user=_vectors([r.user_action for r in steps], 2),
+        policy=_vectors([r.policy_action for r in steps], 2),
+        ood=[bool(r.ood) for r in steps],
+        score=[np.nan if r.ood_score is None else r.ood_score for r in steps],
+        imagined=_vectors([r.imagined_state for r in steps], 2),
+    )
+    if row.kind == "prediction":
+        pr = s.prediction.c
+        found = conn.execute(select(s.prediction).where(pr.trial_id == trial_id).order_by(pr.id).limit(1)).first()
+        if found is not None:
+            log.prediction = {
+                "shown": _xy(found.state_shown),
+                "command": _xy(found.user_command),
+                "clicked": _xy(found.clicked),
+                "true": _xy(found.true_outcome),
+                "steps_ahead": found.steps_ahead,
+                "error": found.error,
+            }
+    return log
+
+
+def fill(log: TrialLog, **columns: Any) -> None:
+    """Set the step arrays of ``log`` from per-step lists (or arrays), with their dtypes."""
+    log.t = np.asarray(columns["t"], int).reshape(-1)
+    log.ood = np.asarray(columns["ood"], bool).reshape(-1)
+    log.score = np.asarray(columns["score"], float).reshape(-1)
+    for name in ("position", "user", "policy", "imagined"):
+        setattr(log, name, np.asarray(columns[name], float).reshape(-1, 2))
+
+
+# -- an export ---------------------------------------------------------------------------------------
+def export_trials(frames: dict[str, pd.DataFrame], slug: str) -> list[dict[str, Any]]:
+    """Every trial of an export, as :func:`db_trials` lists them."""
+    t = frames["trials"]
+    return [
+        {
+            "id": int(r.trial_id),
+            "participant_id": int(r.participant_id),
+            "plan_index": int(r.plan_index),
+            "kind": str(r.kind),
+            "condition": None if pd.isna(r.condition) else str(r.condition),
+            "block": None if pd.isna(r.block) else int(r.block),
+            "outcome": None if pd.isna(r.outcome) else str(r.outcome),
+            "slug": slug,
+            "n_steps": int(r.n_steps),
+        }
+        for r in t.itertuples()
+    ]
+
+
+def _pair(frame: pd.DataFrame, prefix: str, names: tuple[str, ...] = AXIS_NAMES) -> np.ndarray:
+    return np.array(frame[[f"{prefix}{n}" for n in names]].to_numpy(float), copy=True)  # writable (Parquet's is not)
+
+
+def export_trial(frames: dict[str, pd.DataFrame], study_yaml: str, trial_id: int) -> TrialLog | None:
+    """The trial ``trial_id`` of an export's tables, or None."""
+    found = frames["trials"][frames["trials"]["trial_id"] == trial_id]
+    if not len(found):
+        return None
+    r = found.iloc[0]
+    subgoals = json.loads(r.subgoals) if isinstance(r.subgoals, str) else []
+    log = TrialLog(
+        int(r.trial_id),
+        int(r.participant_id),
+        str(r.kind),
+        None if pd.isna(r.condition) else str(r.condition),
+        None if pd.isna(r.block) else int(r.block),
+        None if pd.isna(r.outcome) else str(r.outcome),
+        (float(r.start_x), float(r.start_y)) if not pd.isna(r.start_x) else (0.0, 0.0),
+        (float(r.goal_x), float(r.goal_y)) if not pd.isna(r.goal_x) else (0.0, 0.0),
+        [(float(a), float(b)) for a, b in subgoals],
+        study_yaml,
+    )
+    steps = frames["steps"][frames["steps"]["trial_id"] == trial_id].sort_values("t")
+    position = _pair(steps, "next_", STATE[:2])
+    lacking = np.isnan(position).any(axis=1)
+    position[lacking] = _pair(steps, "", STATE[:2])[lacking]
+    fill(
+        log,
+        t=steps["t"].to_numpy(int),
+        position=position,
+        user=_pair(steps, "user_action_"),
+        policy=_pair(steps, "policy_action_"),
+        ood=steps["ood"].fillna(False).to_numpy(bool),
+        score=steps["ood_score"].to_numpy(float),
+        imagined=_pair(steps, "imagined_", STATE[:2]),
+    )
+    if log.kind == "prediction":
+        p = frames["predictions"][frames["predictions"]["trial_id"] == trial_id]
+        if len(p):
+            q = p.iloc[0]
+
+            def two(prefix: str, names: tuple[str, ...] = AXIS_NAMES) -> tuple[float, float] | None:
+                values = [q[f"{prefix}{n}"] for n in names]
+                return None if any(pd.isna(v) for v in values) else (float(values[0]), float(values[1]))
+
+            log.prediction = {
+                "shown": two("shown_", STATE[:2]),
+                "command": two("user_command_"),
+                "clicked": two("clicked_"),
+                "true": two("true_"),
+                "steps_ahead": int(q.steps_ahead),
+                "error": None if pd.isna(q.error) else float(q.error),
+            }
+    return log
