@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.measures import MEASURES
+from analysis.measures import ALL_MEASURES
 
 
 def _e(value: Any) -> str:
@@ -55,7 +55,7 @@ def _table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
 
 
 def _label(measure: str) -> str:
-    m = MEASURES.get(measure)
+    m = ALL_MEASURES.get(measure)
     if m is not None:
         return f"{m.label} ({m.unit}; {m.better} is better)"
     if measure.startswith("likert_"):

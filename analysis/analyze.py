@@ -43,12 +43,13 @@ from analysis.exported import ExportError, read_export
 from analysis.files import versions, write_tables
 from analysis.flow import participant_flow
 from analysis.json_values import write_json
-from analysis.measures import MEASURES, METRICS, measures, prediction_measures, trial_measures
+from analysis.measures import ALL_MEASURES, METRICS, TASK_MEASURES, measures, prediction_measures, trial_measures
 from analysis.mixed import logistic_mixed_model, mixed_model
 from analysis.output import OutputError, staged
 from analysis.planned import EXPLORATORY_NOTE, planned_tests
 from analysis.tables import tables
 from analysis.within import within_subjects
+from policies.tasks import Task, default_task, task_named
 from study.analysis_plan import AnalysisPlan
 from study.definition import StudyDefinition, StudyDefinitionError, load_study
 
@@ -113,7 +114,8 @@ class Analysis:
 # -- summaries and statistics --------------------------------------------------------------------------
 def tested_measures(measures: pd.DataFrame) -> list[str]:
     """The measures the within-subjects tests run on: task and alignment measures, Likert items, scales, raw TLX."""
-    extra = [c for c in measures.columns if c.startswith(("likert_", "scale_")) or c.endswith("_raw")]
+    extra = [c for c in measures.columns if c in TASK_MEASURES]  # the study's task's own (water per pot, …)
+    extra += [c for c in measures.columns if c.startswith(("likert_", "scale_")) or c.endswith("_raw")]
     extra = [c for c in extra if not c.startswith("final_")]
     return [c for c in (*TESTED, *extra) if c in measures]
 
@@ -149,7 +151,9 @@ def summarise(measures: pd.DataFrame, trials: pd.DataFrame, conditions: Sequence
         "prediction_error_metric": metric,
         "n_participants": int(measures["participant_id"].nunique()) if len(measures) else 0,
         "conditions": list(conditions),
-        "measures": {m: MEASURES[m].__dict__ if m in MEASURES else {"label": m} for m in tested_measures(measures)},
+        "measures": {
+            m: ALL_MEASURES[m].__dict__ if m in ALL_MEASURES else {"label": m} for m in tested_measures(measures)
+        },
         "incomplete_trials": int((~trials["complete"]).sum()),
         "per_condition": per_condition,
         "per_participant": {c: stats.describe(people[c]) for c in final},
@@ -269,6 +273,11 @@ def load_source(
     return Source(dict(row._mapping), frames, redact(engine.url), engine.url)
 
 
+def _task(definition: StudyDefinition | None) -> Task:
+    """The study's task (the default one when the stored definition no longer validates)."""
+    return task_named(definition.task) if definition is not None else default_task()
+
+
 def _conditions(definition: StudyDefinition | None, frames: Mapping[str, pd.DataFrame]) -> list[str]:
     if definition is not None:
         return list(definition.conditions)
@@ -314,7 +323,7 @@ def prepare(source: Source, metric: str) -> Prepared:
         problems.append(f"the stored study definition no longer validates ({exc}); conditions taken from the data")
     frames = source.frames
     conditions = _conditions(definition, frames)
-    trials = trial_measures(frames)
+    trials = trial_measures(frames, definition=definition)
     table = measures(frames, metric, trials=trials, definition=definition)
     problems += _problems(frames, table, conditions, source.study["slug"])
     return Prepared(definition, conditions, trials, prediction_measures(frames, metric), table, problems)
@@ -385,7 +394,7 @@ def analyze(
             write_json(work / "measures.json", summary | {"codebook": book})
             write_json(work / "stats.json", results)
             drawn = {
-                "trajectories": figures.trajectories(frames, trials, conditions),
+                "trajectories": figures.trajectories(frames, trials, conditions, _task(definition)),
                 "conditions": figures.conditions(table, trials, conditions),
                 "alignment": figures.alignment(table, conditions, results["alignment"]),
                 "order_effects": figures.order_effects(table, trials, conditions),

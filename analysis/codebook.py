@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from analysis.measures import KEY, MEASURES
+from analysis.measures import ALL_MEASURES, KEY
 from study.definition import LikertItem, NasaTlxItem, StudyDefinition
 
 __all__ = ["CODEBOOK_COLUMNS", "codebook"]
@@ -92,7 +92,7 @@ def _questionnaires(definition: StudyDefinition) -> list[dict[str, Any]]:
 def codebook(columns: Sequence[str], definition: StudyDefinition | None, metric: str = "l1") -> list[dict[str, Any]]:
     """One entry per column of ``measures.csv`` (in its order); a column the study does not describe says so."""
     known = {r["column"]: r for r in (_questionnaires(definition) if definition is not None else [])}
-    for name, m in MEASURES.items():
+    for name, m in ALL_MEASURES.items():
         definition_text = m.definition.replace("L1 unless --metric says otherwise", f"{metric.upper()} here")
         kind = "alignment" if name == "prediction_error" else "task"
         known[name] = _row(name, kind, m.unit, m.better, definition_text)

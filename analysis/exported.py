@@ -19,7 +19,7 @@ from typing import Any
 
 import pandas as pd
 
-from analysis.tables import COLUMNS, TABLES
+from analysis.tables import TABLES, Plans, columns
 
 __all__ = ["ExportError", "read_export"]
 
@@ -68,11 +68,12 @@ def read_export(path: Path) -> tuple[dict[str, Any], dict[str, pd.DataFrame]]:
         frames = {name: pd.read_parquet(io.BytesIO(files[f"{name}.parquet"])) for name in TABLES}
     except (ValueError, OSError) as exc:
         raise ExportError(f"cannot read the export {path}: {exc}") from None
+    wanted = columns(Plans(files["study.yaml"].decode("utf-8")).task)  # the study's task names the vectors' columns
     for name, frame in frames.items():
-        lacking = [c for c in COLUMNS[name] if c not in frame]
+        lacking = [c for c in wanted[name] if c not in frame]
         if lacking:
             raise ExportError(f"{path}: {name} lacks the columns {', '.join(lacking)} (an export of another version?)")
-        frames[name] = frame[list(COLUMNS[name])]
+        frames[name] = frame[list(wanted[name])]
     meta = manifest.get("study", {})
     study = {
         "slug": meta.get("slug"),

@@ -18,9 +18,9 @@ from typing import Any
 from analysis.figures import TRAJECTORY_COLOURS, draw_layout, draw_workspace, layout_legend
 from analysis.json_values import write_json
 from policies.bundle import DEFAULT_PROJECTION_NAME, PROJECTIONS, independent_of
-from policies.envs import SPEC
 from policies.evaluate import Run, Seeds, across, representative, run_seed
 from policies.layouts import figure1_layouts
+from policies.tasks import task_of
 from policies.users import UserConfig
 
 
@@ -102,7 +102,8 @@ def figure1(
             ax.plot(traj[:, 0], traj[:, 1], color=colour, lw=1.6, alpha=0.9, zorder=2)
             draw_layout(ax, layouts.starts[i], layouts.subgoals[i], layouts.goals[i], colour)
         ax.set_title(_title(panel.title, entry, episodes, shown_seed), fontsize=10)
-        ax.set_xlim(-SPEC.arena * 0.85, SPEC.arena * 0.85)
+        arena = task_of(panel.run.variant).plane.arena[1][0]
+        ax.set_xlim(-arena * 0.85, arena * 0.85)
         ax.set_ylim(-1.25, 1.25)
         ax.set_aspect("equal")
         ax.set_xlabel("x (user)")
@@ -132,6 +133,17 @@ def figure1(
     }
     write_json(out / "figure1.json", summary)
     return summary
+
+
+def describe(summary: dict[str, Any], out: Path) -> list[str]:
+    """What ``ioda figure1`` prints: each panel's success across seeds, and the files written."""
+    lines = []
+    for panel in PANELS:
+        entry = summary[panel.key]
+        low, high = entry["ci95"]["success_rate"]
+        per_seed = ", ".join(f"{s}: {v['success_rate']:.1%}" for s, v in entry["per_seed"].items())
+        lines.append(f"{panel.key:>20}: success {entry['success_rate']:.1%} [{low:.1%}, {high:.1%}] (seeds {per_seed})")
+    return [*lines, f"wrote {out / 'figure1.png'} and {out / 'figure1.json'}"]
 
 
 def _title(title: str, entry: dict[str, Any], episodes: int, shown_seed: int) -> str:

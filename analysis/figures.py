@@ -29,7 +29,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
 from analysis.stats import success_rate, t_interval, wilson
-from policies.envs import SPEC
+from policies.tasks import Plane, Task, default_task
 
 __all__ = [
     "CONDITION_COLOURS",
@@ -64,10 +64,11 @@ def save(fig: Figure, path: Path, dpi: int = 130) -> Path:
 
 
 # -- the task layout --------------------------------------------------------------------------------
-def draw_workspace(ax: Axes) -> None:
-    """The gray workspace the policy was trained in."""
-    lo, hi = SPEC.low, SPEC.high
-    ax.add_patch(Rectangle(tuple(lo), *(hi - lo), color=WORKSPACE_GRAY, zorder=0, label="workspace"))
+def draw_workspace(ax: Axes, plane: Plane | None = None) -> None:
+    """The gray workspace the policy was trained in (the default task's, or ``plane``'s)."""
+    plane = plane or default_task().plane
+    lo, hi = np.asarray(plane.workspace[0], float), np.asarray(plane.workspace[1], float)
+    ax.add_patch(Rectangle(tuple(lo), *(hi - lo), color=WORKSPACE_GRAY, zorder=0, label=plane.workspace_label))
 
 
 def draw_layout(
@@ -80,13 +81,14 @@ def draw_layout(
     ax.plot(*goal, "*", color=colour, ms=14, mec="black", mew=0.6, zorder=4)
 
 
-def layout_legend() -> list[Any]:
-    """Legend handles for start, subgoal, goal and workspace."""
+def layout_legend(plane: Plane | None = None) -> list[Any]:
+    """Legend handles for start, subgoal, goal and workspace (the default task's words, or ``plane``'s)."""
+    plane = plane or default_task().plane
     return [
         Line2D([], [], marker="o", ls="", color="gray", mfc="white", label="start"),
-        Line2D([], [], marker="o", ls="", color="gray", ms=10, label="subgoal (outside the workspace)"),
+        Line2D([], [], marker="o", ls="", color="gray", ms=10, label=plane.subgoal_label),
         Line2D([], [], marker="*", ls="", color="gray", mec="black", ms=14, label="goal"),
-        Rectangle((0, 0), 1, 1, color=WORKSPACE_GRAY, label="workspace"),
+        Rectangle((0, 0), 1, 1, color=WORKSPACE_GRAY, label=plane.workspace_label),
     ]
 
 
@@ -95,14 +97,19 @@ def _no_data(fig: Figure, what: str) -> Figure:
     return fig
 
 
-def trajectories(tables: Mapping[str, pd.DataFrame], trials: pd.DataFrame, conditions: Sequence[str]) -> Figure:
+def trajectories(
+    tables: Mapping[str, pd.DataFrame], trials: pd.DataFrame, conditions: Sequence[str], task: Task | None = None
+) -> Figure:
     """Every teleop trial's path, one panel per condition; colour = layout, dashed = failed.
 
     Args:
         tables: the tidy tables (``trials`` for the layouts, ``steps`` for the paths).
         trials: :func:`analysis.measures.trial_measures` (success per trial).
         conditions: the panels, in order.
+        task: the study's task (default: the default task): its plane, and where it draws the robot.
     """
+    task = task or default_task()
+    plane = task.plane
     k = max(len(conditions), 1)
     fig = Figure(figsize=(4.6 * k, 5.2), layout="constrained")
     done = trials[trials["complete"]]
@@ -113,42 +120,46 @@ def trajectories(tables: Mapping[str, pd.DataFrame], trials: pd.DataFrame, condi
     layouts = layouts.dropna(subset=["layout_index"]).sort_values("layout_index")
     steps = tables["steps"]
     steps = steps[steps["trial_kind"] == "teleop"].sort_values(["trial_id", "t"])
-    paths = {tid: g[["next_x", "next_y"]].to_numpy(float) for tid, g in steps.groupby("trial_id", sort=False)}
+    paths = {
+        tid: task.trace(g[["next_x", "next_y"]].to_numpy(float)) for tid, g in steps.groupby("trial_id", sort=False)
+    }
     starts = tables["trials"].set_index("trial_id")[["start_x", "start_y"]]
     per_layout = max(1, int(done.groupby(["condition", "layout_index"]).size().max()))
     alpha = float(np.clip(4 / per_layout, 0.25, 0.85))
-    lows, highs = [np.array([-1.25, -1.25])], [np.array([1.25, 1.25])]
+    lows, highs = [np.asarray(plane.workspace[0], float) - 0.25], [np.asarray(plane.workspace[1], float) + 0.25]
     for ax, cond in zip(axes, conditions, strict=True):
-        draw_workspace(ax)
+        draw_workspace(ax, plane)
         mine = done[done["condition"] == cond]
         for tr in mine.itertuples(index=False):
             path = paths.get(tr.trial_id)
             if path is None or pd.isna(tr.layout_index):
                 continue
-            path = np.vstack([starts.loc[tr.trial_id].to_numpy(float), path])
+            path = np.vstack([task.trace(starts.loc[tr.trial_id].to_numpy(float)), path])
             colour = TRAJECTORY_COLOURS[int(tr.layout_index) % len(TRAJECTORY_COLOURS)]
             ax.plot(path[:, 0], path[:, 1], color=colour, lw=1.3, alpha=alpha, ls="-" if tr.success else "--", zorder=2)
             lows.append(path.min(axis=0))
             highs.append(path.max(axis=0))
         for lay in layouts.itertuples(index=False):
-            subgoals = json.loads(lay.subgoals) if isinstance(lay.subgoals, str) else []
+            subgoals = [sg[:2] for sg in (json.loads(lay.subgoals) if isinstance(lay.subgoals, str) else [])]
             colour = TRAJECTORY_COLOURS[int(lay.layout_index) % len(TRAJECTORY_COLOURS)]
-            draw_layout(ax, (lay.start_x, lay.start_y), subgoals, (lay.goal_x, lay.goal_y), colour)
-            lows.append(np.min([(lay.start_x, lay.start_y), (lay.goal_x, lay.goal_y), *subgoals], axis=0))
-            highs.append(np.max([(lay.start_x, lay.start_y), (lay.goal_x, lay.goal_y), *subgoals], axis=0))
+            start, goal = task.trace((lay.start_x, lay.start_y)), task.trace((lay.goal_x, lay.goal_y))
+            draw_layout(ax, start, subgoals, goal, colour)
+            lows.append(np.min([start, goal, *subgoals], axis=0))
+            highs.append(np.max([start, goal, *subgoals], axis=0))
         n, wins = len(mine), int(mine["success"].sum())
         rate = f"{wins / n:.0%}" if n else "–"
         ax.set_title(f"{cond}\nsuccess {wins} of {n} trials ({rate}), {mine['participant_id'].nunique()} participants")
-        ax.set_xlabel("x (participant)")
+        ax.set_xlabel(plane.axis_labels[0])
         ax.set_aspect("equal")
-    lo = np.maximum(np.min(lows, axis=0) - 0.15, -SPEC.arena - 0.05)
-    hi = np.minimum(np.max(highs, axis=0) + 0.15, SPEC.arena + 0.05)
+    margin = 0.15 * max(float(np.max(np.subtract(plane.arena[1], plane.arena[0]))) / 4.0, 0.1)
+    lo = np.maximum(np.min(lows, axis=0) - margin, np.asarray(plane.arena[0]) - margin / 3)
+    hi = np.minimum(np.max(highs, axis=0) + margin, np.asarray(plane.arena[1]) + margin / 3)
     for ax in axes:
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
-    axes[0].set_ylabel("y (policy)")
+    axes[0].set_ylabel(plane.axis_labels[1])
     handles = [
-        *layout_legend(),
+        *layout_legend(plane),
         Line2D([], [], color="0.3", lw=1.3, label="path, task succeeded"),
         Line2D([], [], color="0.3", lw=1.3, ls="--", label="path, task failed"),
     ]

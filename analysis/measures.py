@@ -24,6 +24,10 @@ Per participant × condition (:func:`measures`), the unit of the within-subjects
 - ``final_<item>``: the final questionnaire's Likert answers, one per participant (the same on each of
   their rows; they do not vary by condition and get no within-subjects test).
 
+The study's task adds its own per-trial measures (``Task.measures``: for plant watering the water per pot, the
+share of pots watered and the water spilled, recomputed from the logged tilt and positions), averaged over the
+condition's completed trials like the others.
+
 A trial that never ended (the participant left mid-trial) is counted in ``n_incomplete`` and left out.
 Practice trials (kind ``practice``) are never measured. :func:`prediction_measures` gives the
 prediction error of each prediction, the rows of its mixed model.
@@ -33,16 +37,16 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from policies.envs.task import SPEC, TaskSpec, reached
+from policies.tasks import Measure, Task, default_task, names, task_named
 from study.definition import TLX_SUBSCALES, LikertItem, StudyDefinition
 
 __all__ = [
+    "ALL_MEASURES",
     "KEY",
     "MEASURES",
     "METRICS",
@@ -57,17 +61,6 @@ __all__ = [
 
 KEY = ("participant_id", "condition")
 METRICS = ("l1", "l2", "linf")
-
-
-@dataclass(frozen=True)
-class Measure:
-    """What a column of the measures table means."""
-
-    label: str
-    unit: str
-    better: str
-    """``higher`` or ``lower``: which direction is the better outcome."""
-    definition: str = ""
 
 
 MEASURES: dict[str, Measure] = {
@@ -106,7 +99,11 @@ MEASURES: dict[str, Measure] = {
         "where the robot was steps_ahead steps later under the condition: the paper's expectation alignment",
     ),
 }
-"""The task and alignment measures; questionnaire columns are added per study (see :func:`measure_columns`)."""
+"""The task and alignment measures of every study; questionnaire columns are added per study (see
+:func:`measure_columns`), and each task's own measures (:data:`TASK_MEASURES`)."""
+TASK_MEASURES: dict[str, Measure] = {name: m for t in names() for name, m in task_named(t).measures.items()}
+"""Every registered task's own measures (their names are distinct across tasks)."""
+ALL_MEASURES: dict[str, Measure] = MEASURES | TASK_MEASURES
 
 
 def distance(dx: np.ndarray, dy: np.ndarray, metric: str = "l1") -> np.ndarray:
@@ -119,21 +116,6 @@ def distance(dx: np.ndarray, dy: np.ndarray, metric: str = "l1") -> np.ndarray:
     if metric == "linf":
         return np.maximum(dx, dy)
     raise ValueError(f"unknown distance {metric!r}; expected one of {', '.join(METRICS)}")
-
-
-def _success_step(pos: np.ndarray, goal: np.ndarray, subgoals: np.ndarray, spec: TaskSpec) -> int | None:
-    """Index of the first position at the goal once every subgoal has been reached, else None."""
-    if len(pos) == 0:
-        return None
-    ready = 0
-    for sg in subgoals:
-        hits = np.flatnonzero(reached(pos, sg, spec.subgoal_tolerance))
-        if len(hits) == 0:
-            return None
-        ready = max(ready, int(hits[0]))
-    near = reached(pos, goal, spec.goal_tolerance)
-    at_goal = np.flatnonzero(near & (np.arange(len(pos)) >= ready))
-    return int(at_goal[0]) if len(at_goal) else None
 
 
 TRIAL_COLUMNS = (
@@ -155,12 +137,30 @@ TRIAL_COLUMNS = (
 )
 
 
-def trial_measures(tables: Mapping[str, pd.DataFrame], spec: TaskSpec = SPEC) -> pd.DataFrame:
-    """One row per teleop trial (columns :data:`TRIAL_COLUMNS`); ``position`` is the block's, from 1.
+def _task_and_spec(definition: StudyDefinition | None, spec: Any, task: Task | None) -> tuple[Task, Any]:
+    """The study's task (default: the default task) and its spec at the study's pace (its tolerances, its flow)."""
+    task = task or (task_named(definition.task) if definition is not None else default_task())
+    if spec is None:
+        spec = task.spec_at(definition.step_length) if definition is not None else task.spec
+    return task, spec
 
-    ``success`` is recomputed from the logged positions; ``outcome`` is what the platform logged
-    (``success``, ``timeout``, or empty for a trial that never ended).
+
+def trial_measures(
+    tables: Mapping[str, pd.DataFrame],
+    spec: Any = None,
+    definition: StudyDefinition | None = None,
+    task: Task | None = None,
+) -> pd.DataFrame:
+    """One row per teleop trial (columns :data:`TRIAL_COLUMNS`, then the task's own); ``position`` is the block's.
+
+    ``success`` is recomputed from the logged states by the task's success test; ``outcome`` is what the platform
+    logged (``success``, ``timeout``, or empty for a trial that never ended). The task is the definition's (default:
+    the default task), ``spec`` its numbers at the study's pace.
     """
+    task, spec = _task_and_spec(definition, spec, task)
+    state = list(task.state_names)
+    following = [f"next_{n}" for n in state]
+    own = list(task.measures)
     trials = tables["trials"]
     trials = trials[trials["kind"] == "teleop"]
     steps = tables["steps"]
@@ -182,10 +182,12 @@ def trial_measures(tables: Mapping[str, pd.DataFrame], spec: TaskSpec = SPEC) ->
             "n_steps": n,
         }
         if n:
-            state = g[["x", "y"]].to_numpy(float)
-            nxt = g[["next_x", "next_y"]].to_numpy(float)
-            subgoals = np.asarray(json.loads(tr.subgoals) if isinstance(tr.subgoals, str) else [], float).reshape(-1, 2)
-            hit = _success_step(nxt, np.array([tr.goal_x, tr.goal_y], float), subgoals, spec)
+            before = g[state].to_numpy(float)
+            after = g[following].to_numpy(float)
+            listed = json.loads(tr.subgoals) if isinstance(tr.subgoals, str) else []
+            # The task fills a layout's defaults (a pot's volume may be given or not), so the rows are alike.
+            _, goal, subgoals = task.layout_arrays([tr.start_x, tr.start_y], [tr.goal_x, tr.goal_y], listed)
+            hit = task.success_step(after, np.array([tr.start_x, tr.start_y], float), goal, subgoals, spec)
             sim_time = g["sim_time"].to_numpy(float)
             steered = getattr(tr, "steering_s", None)
             ood = g["ood"].fillna(False).to_numpy(bool)
@@ -193,15 +195,16 @@ def trial_measures(tables: Mapping[str, pd.DataFrame], spec: TaskSpec = SPEC) ->
                 "success": hit is not None,
                 "completion_time_s": sim_time[hit] if hit is not None else np.nan,
                 "trial_time_s": sim_time[-1] if pd.isna(steered) else float(steered),
-                "path_length": float(np.linalg.norm(nxt - state, axis=1).sum()),
+                "path_length": float(np.linalg.norm(task.positions(after) - task.positions(before), axis=1).sum()),
                 "n_ood": int(ood.sum()),
                 "ood_fraction": float(ood.mean()),
             }
+            row |= task.trial_measures(after, subgoals, spec)
         else:
             row |= {"success": False, "completion_time_s": np.nan, "trial_time_s": np.nan}
-            row |= {"path_length": np.nan, "n_ood": 0, "ood_fraction": np.nan}
+            row |= {"path_length": np.nan, "n_ood": 0, "ood_fraction": np.nan} | dict.fromkeys(own, np.nan)
         rows.append(row)
-    out = pd.DataFrame(rows, columns=list(TRIAL_COLUMNS))
+    out = pd.DataFrame(rows, columns=[*TRIAL_COLUMNS, *own])
     for col in ("participant_id", "trial_id", "block", "position", "layout_index", "n_steps", "n_ood"):
         out[col] = out[col].astype("Int64")
     out["success"], out["complete"] = out["success"].astype(bool), out["complete"].astype(bool)
@@ -300,7 +303,7 @@ def prediction_measures(tables: Mapping[str, pd.DataFrame], metric: str = "l1") 
 def measures(
     tables: Mapping[str, pd.DataFrame],
     metric: str = "l1",
-    spec: TaskSpec = SPEC,
+    spec: Any = None,
     trials: pd.DataFrame | None = None,
     definition: StudyDefinition | None = None,
 ) -> pd.DataFrame:
@@ -313,8 +316,9 @@ def measures(
     """
     distance(np.zeros(1), np.zeros(1), metric)  # an unknown metric fails before any work
     if trials is None:
-        trials = trial_measures(tables, spec)
+        trials = trial_measures(tables, spec, definition)
     done = trials[trials["complete"]]
+    own = {name: (name, "mean") for name in trials.columns if name in TASK_MEASURES}
     task = done.groupby(list(KEY)).agg(
         n_trials=("trial_id", "size"),
         n_success=("success", "sum"),
@@ -324,6 +328,7 @@ def measures(
         path_length=("path_length", "mean"),
         n_steps=("n_steps", "sum"),
         n_ood=("n_ood", "sum"),
+        **own,
     )
     task["ood_fraction"] = (task["n_ood"] / task["n_steps"].where(task["n_steps"] > 0)).astype(float)
     task["n_incomplete"] = trials[~trials["complete"]].groupby(list(KEY)).size()
@@ -360,6 +365,7 @@ def measure_columns(frame: pd.DataFrame | Sequence[str]) -> list[str]:
     """The measures table's columns in their order: keys and counts, task measures, alignment, questionnaires."""
     have = list(frame.columns) if isinstance(frame, pd.DataFrame) else list(frame)
     head = [*KEY, "position", "status", "n_trials", "n_success", "n_incomplete", "n_predictions", *MEASURES]
+    head += [c for c in TASK_MEASURES if c in have]
     likert = sorted(c for c in have if c.startswith("likert_"))
     scales = sorted(c for c in have if c.startswith("scale_"))
     final = sorted(c for c in have if c.startswith("final_"))

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator, Mapping, Sequence
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -29,19 +30,19 @@ from sqlalchemy import JSON, ColumnElement, Row, Table, Text, cast, func, not_, 
 from sqlalchemy.engine import Connection
 
 from analysis.database import Schema
-from policies.partition import AXES
+from policies.tasks import DEFAULT_TASK, task_named
 from study.definition import StudyDefinition, StudyDefinitionError, load_study
 from study.design import condition_order
 from study.plan import PlanPosition, PlanStep, build_plan
 
-__all__ = ["COLUMNS", "STATE", "TABLES", "Plans", "empty", "frames", "step_chunks", "tables"]
+__all__ = ["COLUMNS", "PLANE", "STATE", "TABLES", "Plans", "columns", "empty", "frames", "step_chunks", "tables"]
 
-STATE = ("x", "y", "goal_x", "goal_y")
-"""Names of the state's components (the task's layout ``[robot x, robot y, goal x, goal y]``)."""
 TABLES = ("participants", "trials", "steps", "predictions", "answers", "events")
+PLANE = ("x", "y")
+"""A point on the task's plane (a prediction's click and true outcome)."""
 
 
-def _vec(prefix: str, names: Sequence[str] = AXES) -> str:
+def _vec(prefix: str, names: Sequence[str]) -> str:
     return " ".join(f"{prefix}{n}" for n in names)
 
 
@@ -57,36 +58,56 @@ def _spec(text: str) -> dict[str, str]:
     return out
 
 
-# Table -> column -> kind; the kinds fix the dtypes, so every chunk of a table has the same Parquet schema.
-_SCHEMA: dict[str, dict[str, str]] = {
-    "participants": _spec(
-        "participant_id:int seat_index cell study_slug:str condition_order status phase step_index:int"
-        " progress:float prolific_pid:str prolific_study_id prolific_session_id created_at:time last_seen_at"
-        " completed_at"
-    ),
-    "trials": _spec(
-        "trial_id:int participant_id plan_index trial_number kind:str condition block:int layout_index episode"
-        " start_x:float start_y goal_x goal_y subgoals:str n_steps:int last_step outcome:str started_at:time"
-        " ended_at duration_s:float steering_s"
-    ),
-    "steps": _spec(
-        "participant_id:int trial_id trial_kind:str plan_index:int trial_number block layout_index condition:str"
-        f" t:int sim_time:float at:time :float {_vec('', STATE)} {_vec('user_action_')} {_vec('policy_action_')}"
-        f" {_vec('executed_action_')} ood:bool ood_score:float {_vec('imagined_', STATE)} {_vec('next_', STATE)}"
-    ),
-    "predictions": _spec(
-        "prediction_id:int participant_id trial_id plan_index trial_number layout_index block condition:str"
-        f" :float {_vec('shown_', STATE)} {_vec('user_command_')} steps_ahead:int :float {_vec('clicked_')}"
-        f" {_vec('true_')} error created_at:time"
-    ),
-    "answers": _spec(
-        "answer_id:int participant_id questionnaire:str block:int condition:str item_id value_number:float"
-        " value_text:str created_at:time"
-    ),
-    "events": _spec("event_id:int participant_id kind:str client_id detail at:time"),
-}
-COLUMNS: dict[str, tuple[str, ...]] = {name: tuple(cols) for name, cols in _SCHEMA.items()}
-"""The columns of each table, in order."""
+@cache
+def _schema(task: str = DEFAULT_TASK) -> dict[str, dict[str, str]]:
+    """Table -> column -> kind for a study of ``task``: the state's and the actions' columns are its components.
+
+    The kinds fix the dtypes, so every chunk of a table has the same Parquet schema.
+    """
+    found = task_named(task)
+    return _tables(found.state_names, found.axis_names)
+
+
+def _tables(state: Sequence[str], axes: Sequence[str]) -> dict[str, dict[str, str]]:
+    return {
+        "participants": _spec(
+            "participant_id:int seat_index cell study_slug:str condition_order status phase step_index:int"
+            " progress:float prolific_pid:str prolific_study_id prolific_session_id created_at:time last_seen_at"
+            " completed_at"
+        ),
+        "trials": _spec(
+            "trial_id:int participant_id plan_index trial_number kind:str condition block:int layout_index episode"
+            " start_x:float start_y goal_x goal_y subgoals:str n_steps:int last_step outcome:str started_at:time"
+            " ended_at duration_s:float steering_s"
+        ),
+        "steps": _spec(
+            "participant_id:int trial_id trial_kind:str plan_index:int trial_number block layout_index condition:str"
+            f" t:int sim_time:float at:time :float {_vec('', state)} {_vec('user_action_', axes)}"
+            f" {_vec('policy_action_', axes)} {_vec('executed_action_', axes)} ood:bool ood_score:float"
+            f" {_vec('imagined_', state)} {_vec('next_', state)}"
+        ),
+        "predictions": _spec(
+            "prediction_id:int participant_id trial_id plan_index trial_number layout_index block condition:str"
+            f" :float {_vec('shown_', state)} {_vec('user_command_', axes)} steps_ahead:int :float"
+            f" {_vec('clicked_', PLANE)} {_vec('true_', PLANE)} error created_at:time"
+        ),
+        "answers": _spec(
+            "answer_id:int participant_id questionnaire:str block:int condition:str item_id value_number:float"
+            " value_text:str created_at:time"
+        ),
+        "events": _spec("event_id:int participant_id kind:str client_id detail at:time"),
+    }
+
+
+def columns(task: str = DEFAULT_TASK) -> dict[str, tuple[str, ...]]:
+    """The columns of each table of a study of ``task``, in order."""
+    return {name: tuple(cols) for name, cols in _schema(task).items()}
+
+
+STATE: tuple[str, ...] = task_named(DEFAULT_TASK).state_names
+"""Names of the default task's state components (``[robot x, robot y, goal x, goal y]``)."""
+COLUMNS: dict[str, tuple[str, ...]] = columns()
+"""The columns of each table of a study of the default task, in order (:func:`columns` for another task)."""
 _DTYPES = {"int": "Int64", "float": "float64", "str": pd.StringDtype(), "bool": "boolean"}
 
 
@@ -98,9 +119,9 @@ def _study(conn: Connection, study_id: int) -> Row[Any]:
     return row
 
 
-def _frame(table: str, data: Mapping[str, Any]) -> pd.DataFrame:
+def _frame(table: str, data: Mapping[str, Any], task: str = DEFAULT_TASK) -> pd.DataFrame:
     out: dict[str, Any] = {}
-    for col, kind in _SCHEMA[table].items():
+    for col, kind in _schema(task)[table].items():
         values = data[col]
         if kind == "float" and isinstance(values, np.ndarray):
             out[col] = values  # expanded vectors: already float64
@@ -108,16 +129,16 @@ def _frame(table: str, data: Mapping[str, Any]) -> pd.DataFrame:
             out[col] = pd.to_datetime(pd.Series(values, dtype=object), utc=True).astype("datetime64[us, UTC]")
         else:
             out[col] = pd.Series(values, dtype=object).astype(_DTYPES[kind])
-    return pd.DataFrame(out, columns=list(_SCHEMA[table]))
+    return pd.DataFrame(out, columns=list(_schema(task)[table]))
 
 
-def _rows(table: str, rows: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
-    return _frame(table, {col: [r[col] for r in rows] for col in _SCHEMA[table]})
+def _rows(table: str, rows: Sequence[Mapping[str, Any]], task: str = DEFAULT_TASK) -> pd.DataFrame:
+    return _frame(table, {col: [r[col] for r in rows] for col in _schema(task)[table]}, task)
 
 
-def empty(table: str) -> pd.DataFrame:
-    """The table with its columns and dtypes and no rows."""
-    return _rows(table, [])
+def empty(table: str, task: str = DEFAULT_TASK) -> pd.DataFrame:
+    """The table (of a study of ``task``) with its columns and dtypes and no rows."""
+    return _rows(table, [], task)
 
 
 def _expand(values: Sequence[Sequence[float] | None], names: Sequence[str], prefix: str = "") -> dict[str, Any]:
@@ -129,7 +150,7 @@ def _expand(values: Sequence[Sequence[float] | None], names: Sequence[str], pref
         arr = np.full((len(values), len(names)), np.nan)
         for i, v in enumerate(values):
             if v is not None:
-                if len(v) > len(names):  # a task with a longer state needs its own column names here
+                if len(v) > len(names):  # a vector of another task than the study's
                     raise ValueError(
                         f"a {len(v)}-vector where {prefix or 'state'} has {len(names)} components"
                     ) from None
@@ -155,6 +176,8 @@ class Plans:
             self.definition: StudyDefinition | None = load_study(definition_yaml)
         except StudyDefinitionError:
             self.definition = None
+        self.task = self.definition.task if self.definition is not None else DEFAULT_TASK
+        """The study's task, whose state and axes name the steps' and predictions' columns."""
         self._plans: dict[tuple[str, ...], list[PlanStep]] = {}
 
     def order(self, p: Any) -> tuple[str, ...] | None:
@@ -200,7 +223,7 @@ def _participants(conn: Connection, s: Schema, study: Row[Any], plans: Plans) ->
     for r in found:
         order = plans.order(r)
         rows.append(
-            {c: v for c, v in r._mapping.items() if c in _SCHEMA["participants"]}
+            {c: v for c, v in r._mapping.items() if c in _schema()["participants"]}
             | {"participant_id": r.id, "study_slug": study.slug}
             | {"condition_order": ",".join(order) if order else None, "progress": plans.position(r)[1]}
         )
@@ -234,7 +257,7 @@ def _trials(
             "layout_index": step.source if step else None,
         }
         layout, ended = t.layout or {}, t.ended_at
-        (sx, sy), (gx, gy) = layout.get("start") or (None, None), layout.get("goal") or (None, None)
+        (sx, sy), (gx, gy) = (layout.get("start") or (None, None))[:2], layout.get("goal") or (None, None)
         rows.append(
             where
             | {c: getattr(t, c) for c in ("kind", "condition", "last_step", "outcome", "started_at", "ended_at")}
@@ -249,16 +272,24 @@ def _trials(
 
 
 def step_chunks(
-    conn: Connection, study_id: int, trials: Mapping[int, Mapping[str, Any]], chunk_size: int = 20_000
+    conn: Connection,
+    study_id: int,
+    trials: Mapping[int, Mapping[str, Any]],
+    chunk_size: int = 20_000,
+    task: str = DEFAULT_TASK,
 ) -> Iterator[pd.DataFrame]:
-    """The ``steps`` table in chunks of at most ``chunk_size`` rows, ordered by trial and ``t``.
+    """The ``steps`` table in chunks of at most ``chunk_size`` rows, ordered by trial and ``t`` (at least one chunk,
+    empty when the study has no step, so its columns are always the task's).
 
     Args:
         conn: a connection, inside the transaction that read ``trials``.
         study_id: the study.
         trials: trial id -> its placement columns (``participant_id``, ``trial_kind``, ``plan_index``, ...).
         chunk_size: rows per chunk; the database streams them (a server-side cursor on PostgreSQL).
+        task: the study's task, whose state and axes the columns are.
     """
+    found = task_named(task)
+    state, axes = found.state_names, found.axis_names
     s = Schema.of(conn)
     step, trial = s.step, s.trial
     plain = [c for c in step.columns if c.name not in ("id", "condition") and not isinstance(c.type, JSON)]
@@ -271,17 +302,21 @@ def step_chunks(
         .order_by(step.c.trial_id, step.c.t)
         .execution_options(yield_per=chunk_size)
     )
+    sent = False
     for part in conn.execute(query).mappings().partitions():
         data: dict[str, Any] = {c: [r[c] for r in part] for c in ("trial_id", "t", "sim_time", "at", "ood")}
         data |= {c: [r[c] for r in part] for c in ("ood_score", "condition")}
         for key in ("participant_id", "trial_kind", "plan_index", "trial_number", "block", "layout_index"):
             data[key] = [trials[r["trial_id"]][key] for r in part]
-        data |= _expand(_json_column([r["state"] for r in part]), STATE)
+        data |= _expand(_json_column([r["state"] for r in part]), state)
         for name in ("user_action", "policy_action", "executed_action"):
-            data |= _expand(_json_column([r[name] for r in part]), AXES, f"{name}_")
-        data |= _expand(_json_column([r["imagined_state"] for r in part]), STATE, "imagined_")
-        data |= _expand(_json_column([r["next_state"] for r in part]), STATE, "next_")
-        yield _frame("steps", data)
+            data |= _expand(_json_column([r[name] for r in part]), axes, f"{name}_")
+        data |= _expand(_json_column([r["imagined_state"] for r in part]), state, "imagined_")
+        data |= _expand(_json_column([r["next_state"] for r in part]), state, "next_")
+        sent = True
+        yield _frame("steps", data, task)
+    if not sent:
+        yield empty("steps", task)
 
 
 def _one(vector: Sequence[float] | None, names: Sequence[str], prefix: str) -> dict[str, Any]:
@@ -293,12 +328,14 @@ def _predictions(
     s: Schema,
     study_id: int,
     placement: Mapping[int, Mapping[str, Any]],
+    task: str = DEFAULT_TASK,
 ) -> pd.DataFrame:
     """Predictions, placed by their trial row: ``block`` is the trial's (empty: predictions come before any block).
 
     The condition's place in the participant's order is ``participants.condition_order``; the measures
     call it ``position``.
     """
+    found = task_named(task)
     pr, p = s.prediction, s.participant
     query = select(pr).join(p, p.c.id == pr.c.participant_id).where(_of_study(p, study_id)).order_by(pr.c.id)
     rows = []
@@ -308,12 +345,12 @@ def _predictions(
             {k: where.get(k) for k in ("plan_index", "trial_number", "layout_index", "block")}
             | {c: getattr(r, c) for c in ("participant_id", "trial_id", "condition", "steps_ahead", "error")}
             | {"prediction_id": r.id, "created_at": r.created_at}
-            | _one(r.state_shown, STATE, "shown_")
-            | _one(r.user_command, AXES, "user_command_")
-            | _one(r.clicked, AXES, "clicked_")
-            | _one(r.true_outcome, AXES, "true_")
+            | _one(r.state_shown, found.state_names, "shown_")
+            | _one(r.user_command, found.axis_names, "user_command_")
+            | _one(r.clicked, PLANE, "clicked_")
+            | _one(r.true_outcome, PLANE, "true_")
         )
-    return _rows("predictions", rows)
+    return _rows("predictions", rows, task)
 
 
 def _answers(conn: Connection, s: Schema, study_id: int) -> pd.DataFrame:
@@ -323,7 +360,7 @@ def _answers(conn: Connection, s: Schema, study_id: int) -> pd.DataFrame:
     for r in conn.execute(query):
         name, _, block = r.questionnaire.partition(":")  # "after_block:1" or "final"
         rows.append(
-            {c: v for c, v in r._mapping.items() if c in _SCHEMA["answers"]}
+            {c: v for c, v in r._mapping.items() if c in _schema()["answers"]}
             | {"answer_id": r.id, "questionnaire": name, "block": int(block) if block.isdigit() else None}
         )
     return _rows("answers", rows)
@@ -354,15 +391,16 @@ def frames(
         LookupError: there is no study ``study_id``.
     """
     s, study = Schema.of(conn), _study(conn, study_id)
-    participants, plans = _participants(conn, s, study, Plans(study.definition_yaml))
+    known = Plans(study.definition_yaml)
+    participants, plans = _participants(conn, s, study, known)
     trials, placement = _trials(conn, s, study.id, plans)
     return {
         "participants": participants,
         "trials": trials,
-        "predictions": _predictions(conn, s, study.id, placement),
+        "predictions": _predictions(conn, s, study.id, placement, known.task),
         "answers": _answers(conn, s, study.id),
         "events": _events(conn, s, study.id),
-        "steps": step_chunks(conn, study.id, placement, chunk_size),  # last: it streams while being written
+        "steps": step_chunks(conn, study.id, placement, chunk_size, known.task),  # last: it streams while written
     }
 
 
@@ -375,5 +413,5 @@ def tables(conn: Connection, study_id: int) -> dict[str, pd.DataFrame]:
     out: dict[str, pd.DataFrame] = {}
     for name, table in frames(conn, study_id, 50_000).items():
         chunks = [table] if isinstance(table, pd.DataFrame) else list(table)
-        out[name] = pd.concat(chunks, ignore_index=True) if chunks else empty(name)
+        out[name] = pd.concat(chunks, ignore_index=True) if chunks else empty(name)  # the steps always have one
     return {name: out[name] for name in TABLES}

@@ -1,6 +1,6 @@
 """The shipped artefacts (checkpoints, histories, detectors), their manifest and their checks.
 
-Layout: ``policies/artefacts/manifest.json`` and one folder per variant holding ``policy.zip``
+Layout: ``policies/artefacts/manifest.json`` and one folder per variant (of any task) holding ``policy.zip``
 (a stable-baselines3 SAC checkpoint), ``history.npz`` (D) and ``deep_svdd.npz``, for training seed 0,
 the policy the study platform runs. Every other training seed ``n`` has the same three files in
 ``<variant>/seed-<n>/`` and its entries under ``variants.<variant>.seeds.<n>`` of the manifest, so
@@ -19,8 +19,6 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from policies.envs import VARIANTS, Variant
-
 # IODA_ARTEFACTS points a run (or a test) at another artefact folder with the same layout.
 ARTEFACTS_DIR = Path(os.environ.get("IODA_ARTEFACTS") or Path(__file__).resolve().parent / "artefacts")
 MANIFEST_NAME = "manifest.json"
@@ -38,10 +36,15 @@ def check_seed(seed: int) -> int:
     return seed
 
 
-def check_variant(variant: str) -> Variant:
-    if variant not in VARIANTS:
-        raise ArtefactError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
-    return variant  # type: ignore[return-value]
+def check_variant(variant: str) -> str:
+    """A training variant of some task (the artefacts are filed by variant)."""
+    from policies.tasks import TaskInterfaceError, task_of  # here: a broken task module must not break this import
+
+    try:
+        task_of(variant)
+    except TaskInterfaceError as exc:
+        raise ArtefactError(str(exc)) from None
+    return variant
 
 
 def sha256(path: Path) -> str:

@@ -14,35 +14,25 @@ import numpy as np
 from policies.bundle import Bundle
 from policies.controllers import IODAController
 from policies.history import History, record
-from policies.layouts import figure1_layouts
-from policies.partition import Partition
 from policies.projection import Projector, brute_force_nearest
 from policies.simulate import Expectation, simulate
-from policies.users import ScriptedUser
 
 
 @dataclass(frozen=True)
 class BenchConfig:
-    min_history_states: int = 100_000
+    min_history_states: int | None = 100_000
     """|D| for the decision benchmark: autonomous rollouts are recorded until D holds this many states
-    (the shipped D of 1000 rollouts holds about 16k)."""
+    (the shipped goal-navigation D of 1000 rollouts holds about 16k); None: the shipped D itself."""
     decisions: int = 2000
     batched_episodes: int = 1000
     seed: int = 0
-
-
-def _ood_queries(n: int, seed: int) -> np.ndarray:
-    """States beside the workspace (x beyond its edge), so every decision projects: the worst case."""
-    rng = np.random.default_rng(seed)
-    x = rng.choice([-1.0, 1.0], size=n) * rng.uniform(1.1, 1.6, size=n)
-    return np.column_stack([x, rng.uniform(-0.9, 0.9, n), rng.uniform(-0.9, 0.9, (n, 2))])
 
 
 def bench_decision(bundle: Bundle, history: History, config: BenchConfig) -> dict[str, float]:
     projector = Projector(history.states, bundle.projection)
     ioda = IODAController(bundle.actor, bundle.svdd, projector)
     actor, svdd, scaled_d = bundle.actor, bundle.svdd, projector.embed(history.states)
-    queries = _ood_queries(config.decisions, config.seed)
+    queries = bundle.task.ood_queries(np.random.default_rng(config.seed), config.decisions)
 
     def reference(s: np.ndarray) -> np.ndarray:
         # The authors' reference: detector, then a full numpy scan of D in the same scaled L1.
@@ -75,11 +65,12 @@ def bench_decision(bundle: Bundle, history: History, config: BenchConfig) -> dic
 
 
 def bench_batched(bundle: Bundle, config: BenchConfig) -> dict[str, float]:
-    layouts = figure1_layouts(config.batched_episodes, seed=config.seed)
+    task = bundle.task
+    layouts = task.novel_layouts(config.batched_episodes, seed=config.seed)
     controller = bundle.controller("ioda")
-    expectation = Expectation(bundle.history, bundle.projector)
+    expectation = Expectation(bundle.history, bundle.projector, task)
     t0 = time.perf_counter()
-    result = simulate(controller, bundle.variant, layouts, ScriptedUser(), Partition(), expectation)
+    result = simulate(controller, bundle.variant, layouts, task.scripted_user(), task.partition(), expectation)
     seconds = time.perf_counter() - t0
     return {
         "batched_episodes": config.batched_episodes,
@@ -89,8 +80,11 @@ def bench_batched(bundle: Bundle, config: BenchConfig) -> dict[str, float]:
     }
 
 
-def run_bench(bundle: Bundle, config: BenchConfig = BenchConfig()) -> dict[str, float]:
-    history = record(bundle.actor, bundle.variant, 1000, seed=config.seed + 7)
-    episodes = int(np.ceil(config.min_history_states / len(history.states) * 1000 * 1.02))
-    history = record(bundle.actor, bundle.variant, episodes, seed=config.seed + 7)
-    return {**bench_decision(bundle, history, config), **bench_batched(bundle, config)}
+def run_bench(bundle: Bundle, config: BenchConfig = BenchConfig()) -> dict[str, float | str]:
+    if config.min_history_states is None:
+        history = bundle.history
+    else:
+        history = record(bundle.actor, bundle.variant, 1000, seed=config.seed + 7)
+        episodes = int(np.ceil(config.min_history_states / len(history.states) * 1000 * 1.02))
+        history = record(bundle.actor, bundle.variant, episodes, seed=config.seed + 7)
+    return {"task": bundle.task.name, **bench_decision(bundle, history, config), **bench_batched(bundle, config)}

@@ -13,46 +13,40 @@ import numpy as np
 from policies.actor import NumpyActor
 from policies.artefacts import ARTEFACTS_DIR, ArtefactError, Manifest, check_variant
 from policies.controllers import Controller, make_controller
-from policies.envs import Variant
 from policies.history import History
 from policies.ood import DeepSVDD, KNNDetector, OODDetector
 from policies.projection import ProjectionConfig, Projector
+from policies.tasks import Task, default_task, task_of
+from policies.tasks.goal_nav_2d import GOAL_RELATIVE as GOAL_RELATIVE  # the default task's, where they always were
+from policies.tasks.goal_nav_2d import GOAL_WEIGHT as GOAL_WEIGHT
+from policies.tasks.goal_nav_2d import PROJECTIONS as PROJECTIONS
 
 DetectorKind = Literal["deep-svdd", "knn"]
 DETECTORS: tuple[DetectorKind, ...] = ("deep-svdd", "knn")
 
-GOAL_RELATIVE = ((1.0, 0.0, -1.0, 0.0), (0.0, 1.0, 0.0, -1.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
-"""[x, y, gx, gy] -> [x - gx, y - gy, gx, gy]: d compares where the robot is *relative to its goal*."""
-GOAL_WEIGHT = 0.5
-"""Weight of the absolute goal in d, after standardising: it only breaks ties between similar offsets."""
-
-ProjectionName = Literal["raw-l1", "goal-relative"]
-PROJECTIONS: dict[ProjectionName, ProjectionConfig] = {
-    # The paper's d, as the authors' code computes it: plain L1 on the raw state, every coordinate in metres.
-    "raw-l1": ProjectionConfig(metric="l1", standardise=False),
-    "goal-relative": ProjectionConfig(
-        metric="l1", weights=(1.0, 1.0, GOAL_WEIGHT, GOAL_WEIGHT), transform=GOAL_RELATIVE
-    ),
-}
+ProjectionName = str
+"""A task's named distance (``Task.projections``): ``raw-l1`` and ``goal-relative`` for both shipped tasks."""
 DEFAULT_PROJECTION_NAME: ProjectionName = "raw-l1"
 """The paper's: goal-relative was not better across seeds and subgoal distances (README, Figure 1)."""
 DEFAULT_PROJECTION = PROJECTIONS[DEFAULT_PROJECTION_NAME]
 
 
-def projection_named(name: str) -> ProjectionConfig:
-    if name not in PROJECTIONS:
-        raise ArtefactError(f"unknown projection {name!r}; expected one of {', '.join(PROJECTIONS)}")
-    return PROJECTIONS[name]  # type: ignore[index]
+def projection_named(name: str, task: Task | None = None) -> ProjectionConfig:
+    """The task's (default: goal navigation's) projection of that name."""
+    named = (task or default_task()).projections
+    if name not in named:
+        raise ArtefactError(f"unknown projection {name!r}; expected one of {', '.join(named)}")
+    return named[name]
 
 
-def independent_of(name: ProjectionName) -> ProjectionName:
+def independent_of(name: ProjectionName, task: Task | None = None) -> ProjectionName:
     """The distance the other projection uses: what an expectation error that is not circular builds W on."""
-    return "goal-relative" if name == "raw-l1" else "raw-l1"
+    return next(other for other in (task or default_task()).projections if other != name)
 
 
 @dataclass
 class Bundle:
-    variant: Variant
+    variant: str
     actor: NumpyActor
     history: History
     svdd: DeepSVDD
@@ -69,6 +63,10 @@ class Bundle:
                     f"{name} of variant {self.variant!r} has state dimension {dim}, the policy {self.actor.state_dim}"
                 )
         self.projector = self.project_onto(self.history, self.projection)
+
+    @property
+    def task(self) -> Task:
+        return task_of(self.variant)
 
     @staticmethod
     def project_onto(history: History, projection: ProjectionConfig) -> Projector:
@@ -105,23 +103,28 @@ def load_actor(path: Path) -> NumpyActor:
 
 
 def load_bundle(
-    variant: str, root: Path = ARTEFACTS_DIR, projection: ProjectionConfig = DEFAULT_PROJECTION, seed: int = 0
+    variant: str, root: Path = ARTEFACTS_DIR, projection: ProjectionConfig | None = None, seed: int = 0
 ) -> Bundle:
-    """Load every artefact of a variant's training seed (seed 0: the study's), each verified against the manifest."""
+    """Load every artefact of a variant's training seed (seed 0: the study's), each verified against the manifest.
+
+    ``projection``: IODA's distance, by default its task's default one.
+    """
     v = check_variant(variant)
+    task = task_of(v)
+    projection = projection or task.projections[task.default_projection]
     manifest = Manifest(root)
     actor = load_actor(manifest.verified(v, "policy", seed))
     history = History.load(manifest.verified(v, "history", seed))
     svdd = DeepSVDD.load(manifest.verified(v, "detector", seed))
-    threshold = knn_threshold(manifest.entry(v, "detector", seed), projection)
+    threshold = knn_threshold(manifest.entry(v, "detector", seed), projection, task)
     return Bundle(v, actor, history, svdd, threshold, projection, seed)
 
 
-def knn_threshold(detector: dict[str, Any], projection: ProjectionConfig) -> float:
+def knn_threshold(detector: dict[str, Any], projection: ProjectionConfig, task: Task | None = None) -> float:
     """The kNN threshold calibrated for ``projection``, NaN if none was: it is a distance in that metric."""
     wanted = _jsonable(dataclasses.asdict(projection))
     by_name: dict[str, float] = detector.get("knn_thresholds", {})
-    for name, config in PROJECTIONS.items():
+    for name, config in (task or default_task()).projections.items():
         if _jsonable(dataclasses.asdict(config)) == wanted and name in by_name:
             return float(by_name[name])
     return float(detector["knn_threshold"]) if wanted == detector.get("projection") else float("nan")

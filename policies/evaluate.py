@@ -27,9 +27,8 @@ from policies.bundle import (
     projection_named,
 )
 from policies.layouts import Layouts
-from policies.partition import Partition
 from policies.simulate import Expectation, SimResult, simulate
-from policies.users import ScriptedUser, UserConfig
+from policies.users import UserConfig
 
 RATES = ("success_rate", "ood_fraction")
 """Measures in [0, 1]; every other one (times, lengths, errors) is at least 0. Intervals are clipped to the range."""
@@ -77,10 +76,10 @@ class Seeds:
         if key not in self._loaded:
             self._loaded[key] = load_bundle(variant, self.root, seed=seed)
         base = self._loaded[key]
-        config = projection_named(projection)
+        config = projection_named(projection, base.task)
         if config == base.projection:
             return base
-        threshold = knn_threshold(self.manifest.entry(variant, "detector", seed), config)
+        threshold = knn_threshold(self.manifest.entry(variant, "detector", seed), config, base.task)
         return Bundle(base.variant, base.actor, base.history, base.svdd, threshold, config, seed)
 
 
@@ -89,15 +88,16 @@ def run_seed(
 ) -> SimResult:
     """One seed's episodes: W on the run's projection (circular for IODA) and W on the other distance."""
     bundle = seeds.bundle(run.variant, seed, run.projection)
-    other = Bundle.project_onto(bundle.history, projection_named(independent_of(run.projection)))
+    task = bundle.task
+    other = Bundle.project_onto(bundle.history, projection_named(independent_of(run.projection, task), task))
     return simulate(
         bundle.controller(run.condition, detector=run.detector),
         bundle.variant,
         layouts,
-        ScriptedUser(user),
-        Partition(),
-        Expectation(bundle.history, bundle.projector),
-        independent=Expectation(bundle.history, other),
+        task.scripted_user(user),
+        task.partition(),
+        Expectation(bundle.history, bundle.projector, task),
+        independent=Expectation(bundle.history, other, task),
         keep_trajectories=keep_trajectories,
     )
 
@@ -125,6 +125,8 @@ def across(per_seed: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
     for key, value in first.items():
         if isinstance(value, dict):  # failure counts: summed over the seeds
             out[key] = {k: sum(int(s[key][k]) for s in per_seed.values()) for k in value}
+        elif isinstance(value, list):  # a measure per subgoal (water per pot): the seeds' mean of each
+            out[key] = np.nanmean(np.array([s[key] for s in per_seed.values()], dtype=float), axis=0).tolist()
         elif isinstance(value, int | float) and key != "episodes":
             mean, low, high = interval((float(s[key]) for s in per_seed.values()), rate=key in RATES)
             out[key], ci95[key] = mean, [low, high]

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from policies.actor import NumpyActor
-from policies.envs import GoalNav2DVec, Variant, task
+from policies.tasks import Task, default_task, task_of
 
 
 @dataclass(frozen=True)
@@ -52,14 +52,15 @@ class History:
         edges = np.concatenate([[0], bounds, [len(self.episode)]])
         return [slice(int(a), int(b)) for a, b in pairwise(edges)]
 
-    def reached_goal(self) -> np.ndarray:
-        """Per episode, in recorded order: did its last step end within the goal tolerance?
+    def reached_goal(self, task: Task | None = None) -> np.ndarray:
+        """Per episode, in recorded order: did its last step end within the task's goal tolerance (default: the
+        default task's, goal navigation)?
 
         D keeps the rollouts that did not (the policy stalled beside its goal until the time limit):
         the user watched those too.
         """
-        last = self.next_states[[s.stop - 1 for s in self.episode_slices()]]
-        return task.reached(last[:, :2], last[:, 2:], task.SPEC.goal_tolerance)
+        task = task or default_task()
+        return task.at_goal(self.next_states[[s.stop - 1 for s in self.episode_slices()]])
 
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -77,11 +78,12 @@ class History:
             return cls(z["states"], z["actions"], z["next_states"], z["episode"])
 
 
-def record(actor: NumpyActor, variant: Variant, n_episodes: int, seed: int) -> History:
-    """Run ``n_episodes`` autonomous episodes (start and goal inside the workspace) in lock-step."""
+def record(actor: NumpyActor, variant: str, n_episodes: int, seed: int) -> History:
+    """Run ``n_episodes`` autonomous episodes (start and goal in the familiar area) in lock-step."""
     rng = np.random.default_rng(seed)
-    env = GoalNav2DVec(variant)
-    obs = env.reset(task.sample_inside(rng, n_episodes), task.sample_inside(rng, n_episodes))
+    task = task_of(variant)
+    env = task.vector_env(variant)
+    obs = env.reset(*task.autonomous_tasks(rng, n_episodes))
     rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     while not env.done.all():
         act = actor(obs)
@@ -92,3 +94,4 @@ def record(actor: NumpyActor, variant: Variant, n_episodes: int, seed: int) -> H
     states, actions, nxt, ep = (np.concatenate(c) for c in zip(*rows, strict=True))
     order = np.argsort(ep, kind="stable")  # episode-major, time order kept within each episode
     return History(states[order], actions[order], nxt[order], ep[order])
+

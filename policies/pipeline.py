@@ -14,10 +14,11 @@ from typing import Any
 import numpy as np
 
 from policies.artefacts import ARTEFACTS_DIR, Manifest, check_variant, library_versions
-from policies.bundle import DEFAULT_PROJECTION, DEFAULT_PROJECTION_NAME, PROJECTIONS, load_actor
+from policies.bundle import load_actor
 from policies.history import History, record
 from policies.ood import DEFAULT_QUANTILE, KNNDetector, SVDDConfig, fit_deep_svdd
 from policies.projection import Projector
+from policies.tasks import Task, task_of
 from policies.training import TrainConfig, autonomous_success, train
 
 HELDOUT_EPISODES = 1000
@@ -38,6 +39,7 @@ def train_policy(
     rate = autonomous_success(actor, v, n=HELDOUT_EPISODES, seed=config.seed)
     info = {
         "variant": v,
+        "task": task_of(v).name,
         "algorithm": "SAC",
         "seed": config.seed,
         "hyperparameters": config.as_dict(),
@@ -46,7 +48,8 @@ def train_policy(
         "best_eval_mean_reward": round(result.best_mean_reward, 3),
         "autonomous_success_rate": rate,
         "heldout_episodes": HELDOUT_EPISODES,
-        "heldout": "starts and goals uniform inside the workspace, seeds disjoint from training",
+        "heldout": "the task's autonomous starts and goals (inside the workspace; upright cans), seeds disjoint "
+        "from training",
     }
     manifest.record(v, "policy", info, config.seed)
     return info
@@ -68,7 +71,7 @@ def record_rollouts(
     info = {
         "episodes": episodes,
         "states": len(history.states),
-        "failed_episodes": int((~history.reached_goal()).sum()),
+        "failed_episodes": int((~history.reached_goal(task_of(v))).sum()),
         "seed": seed,
         "policy_seed": policy_seed,
         "policy_sha256": manifest.entry(v, "policy", policy_seed)["sha256"],
@@ -77,12 +80,14 @@ def record_rollouts(
     return info
 
 
-def knn_thresholds(history: History, quantile: float, holdout_fraction: float, seed: int) -> dict[str, float]:
-    """The kNN detector's threshold in each named projection's metric, from the held-out episodes of D."""
+def knn_thresholds(
+    history: History, quantile: float, holdout_fraction: float, seed: int, task: Task
+) -> dict[str, float]:
+    """The kNN detector's threshold in each of the task's named projections' metric, from held-out episodes of D."""
     fit_part, held = history.split(holdout_fraction, seed=seed)
     return {
         name: KNNDetector(Projector(fit_part.states, config)).fit_threshold(held.states, quantile).threshold
-        for name, config in PROJECTIONS.items()
+        for name, config in task.projections.items()
     }
 
 
@@ -102,7 +107,8 @@ def fit_ood(
     started = time.perf_counter()
     svdd = fit_deep_svdd(fit_part.states, config).fit_threshold(held.states, quantile)
     seconds = time.perf_counter() - started
-    knn = knn_thresholds(history, quantile, holdout_fraction, config.seed)
+    task = task_of(v)
+    knn = knn_thresholds(history, quantile, holdout_fraction, config.seed, task)
     path = manifest.file(v, "detector", policy_seed)
     svdd.save(path)
     info = {
@@ -110,9 +116,9 @@ def fit_ood(
         "config": dataclasses.asdict(config),
         "quantile": quantile,
         "threshold": svdd.threshold,
-        "knn_threshold": knn[DEFAULT_PROJECTION_NAME],
+        "knn_threshold": knn[task.default_projection],
         "knn_thresholds": knn,
-        "projection": dataclasses.asdict(DEFAULT_PROJECTION),
+        "projection": dataclasses.asdict(task.projections[task.default_projection]),
         "heldout_episodes": held.n_episodes,
         "fit_seconds": round(seconds, 1),
         "heldout_flag_rate": float(np.mean(svdd.score(held.states) > svdd.threshold)),

@@ -14,26 +14,17 @@ episode, then over episodes, so that the long episodes of failures do not domina
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from policies.controllers import Controller
-from policies.envs import GoalNav2DVec, Variant, task
+from policies.failures import Tails
 from policies.history import History
 from policies.layouts import Layouts
 from policies.partition import Partition
 from policies.projection import Projector
-from policies.users import ScriptedUser
-
-TAIL_STEPS = 40
-"""How many final steps of a failed episode :func:`failures` looks at."""
-STUCK_METRES = 0.1
-"""A failed episode whose robot moved less than this on the policy's axis over its tail was stuck."""
-FAILURE_COUNTS = (
-    *("failed", "subgoal_missed", "stuck", "not_imagined", "frozen"),
-    *("tail_imagined_steps", "user_axis_dominates", "away_from_own_goal"),
-)
-"""The keys of :func:`failures`: episodes, then imagined steps of their tails."""
+from policies.tasks import Task, TaskUser, default_task, task_of
 
 
 @dataclass(frozen=True)
@@ -42,10 +33,11 @@ class Expectation:
 
     history: History
     projector: Projector
+    task: Task = field(default_factory=default_task)
 
     def predict(self, pos: np.ndarray, states: np.ndarray, user: np.ndarray, partition: Partition) -> np.ndarray:
         _, idx = self.projector.nearest(states)
-        return task.move(pos, partition.combine(user, self.history.actions[idx]))
+        return self.task.move(pos, partition.combine(user, self.history.actions[idx]))
 
 
 @dataclass
@@ -61,10 +53,15 @@ class SimResult:
     """Per episode, the mean expectation error under the independent W (None without one)."""
     failure_counts: dict[str, int] = field(default_factory=dict)
     trajectories: list[np.ndarray] = field(default_factory=list)
+    """With ``keep_trajectories``: each episode's positions, from its start."""
+    states: list[np.ndarray] = field(default_factory=list)
+    """With ``keep_trajectories``: each episode's full states (float64), from its start (the tilt, for watering)."""
+    task_measures: dict[str, Any] = field(default_factory=dict)
+    """The task's own measures of the batch (``Task.episode_measures``: water per pot, spilled, …)."""
 
     def summary(self, control_hz: float = 20.0) -> dict[str, float | int | dict[str, int]]:
         ok = self.success
-        out: dict[str, float | int | dict[str, int]] = {
+        out: dict[str, Any] = {
             "episodes": len(ok),
             "success_rate": float(ok.mean()) if len(ok) else 0.0,
             "time_to_complete_steps": float(self.steps[ok].mean()) if ok.any() else float("nan"),
@@ -78,14 +75,14 @@ class SimResult:
             out["expectation_error_independent"] = float(np.mean(self.episode_errors_independent))
         if self.failure_counts:
             out["failures"] = dict(self.failure_counts)
-        return out
+        return out | self.task_measures
 
 
 def simulate(
     controller: Controller,
-    variant: Variant,
+    variant: str,
     layouts: Layouts,
-    user: ScriptedUser,
+    user: TaskUser,
     partition: Partition,
     expectation: Expectation,
     *,
@@ -97,19 +94,21 @@ def simulate(
     ``expectation`` gives ``step_errors`` (pooled over steps); ``independent``, a W on another distance,
     gives ``episode_errors_independent`` (mean per episode).
     """
-    env = GoalNav2DVec(variant)
+    task = task_of(variant)
+    env = task.vector_env(variant)
     obs = env.reset(layouts.starts, layouts.goals, layouts.subgoals, novel=True)
     user.reset()
     errors: list[np.ndarray] = []
     independent_sum = np.zeros(env.n)
     ood_steps = total = 0
     trail = [env.pos.copy()]
+    seen = [env.state()] if keep_trajectories else []
     acted: list[np.ndarray] = []
     actions: list[np.ndarray] = []
     imagined: list[np.ndarray] = []
     while not env.done.all():
         active = ~env.done
-        u = user.command(env.pos, env.goal, env.subgoals, env.reached)
+        u = user.act(env)
         decision = controller.decide(obs)
         executed = partition.combine(u, decision.action)
         # W only for running episodes: most have ended long before the last failure times out.
@@ -124,13 +123,17 @@ def simulate(
         total += int(active.sum())
         obs = res.obs
         trail.append(env.pos.copy())
+        if keep_trajectories:
+            seen.append(env.state())
         acted.append(decision.acted_on)
         actions.append(decision.action)
         imagined.append(decision.imagined & active)
     stacked = np.stack(trail, axis=1)  # (n, T+1, 2); frozen episodes repeat their last point
     trajectories = [stacked[i, : int(env.t[i]) + 1] for i in range(env.n)] if keep_trajectories else []
+    full = np.stack(seen, axis=1) if keep_trajectories else None
+    states = [full[i, : int(env.t[i]) + 1] for i in range(env.n)] if full is not None else []
     tails = Tails(stacked, np.stack(acted, axis=1), np.stack(actions, axis=1), np.stack(imagined, axis=1))
-    counts = failures(env, tails, partition) if acted else {}
+    counts = task.failures(env, tails, partition) if acted else {}
     return SimResult(
         success=env.success.copy(),
         steps=env.t.copy(),
@@ -141,50 +144,6 @@ def simulate(
         episode_errors_independent=independent_sum / np.maximum(env.t, 1) if independent is not None else None,
         failure_counts=counts,
         trajectories=trajectories,
+        states=states,
+        task_measures=task.episode_measures(env),
     )
-
-
-@dataclass(frozen=True)
-class Tails:
-    """Every step of every episode, (n, T, ...): positions (T+1 of them), the states acted on, actions, imagined."""
-
-    trail: np.ndarray
-    acted: np.ndarray
-    actions: np.ndarray
-    imagined: np.ndarray
-
-
-def failures(env: GoalNav2DVec, tails: Tails, partition: Partition) -> dict[str, int]:
-    """What the failed episodes were doing over their last ``TAIL_STEPS`` steps.
-
-    Episodes: ``subgoal_missed``, the robot never reached the subgoal (else it missed the goal after it). Of all
-    failed ones, ``stuck``: the policy's axes moved less than ``STUCK_METRES``; ``not_imagined``: fewer than
-    half of those steps acted on an imagined state (the detector let the real state through); ``frozen``:
-    at least half did, on at most 3 distinct states of D.
-
-    Imagined steps of those tails (``tail_imagined_steps``): in how many the imagined state was farther from
-    its own goal on the user's axes than on the policy's (``user_axis_dominates``: there the reward barely
-    constrains the policy's axis), and in how many the action on the policy's axis led away from the imagined
-    state's own goal (``away_from_own_goal``).
-    """
-    failed = np.flatnonzero(~env.success)
-    user = partition.user_mask
-    counts = dict.fromkeys(FAILURE_COUNTS, 0)
-    counts["failed"] = len(failed)
-    for i in failed:
-        end = int(env.t[i])
-        tail = slice(max(0, end - TAIL_STEPS), end)
-        moved = np.abs(tails.trail[i, end, ~user] - tails.trail[i, tail.start, ~user]).sum()
-        shown = tails.imagined[i, tail]
-        states, actions = tails.acted[i, tail][shown], tails.actions[i, tail][shown]
-        counts["subgoal_missed"] += int(not env.reached[i].all())
-        counts["stuck"] += int(moved < STUCK_METRES)
-        if shown.mean() < 0.5:
-            counts["not_imagined"] += 1
-        elif len(np.unique(states, axis=0)) <= 3:
-            counts["frozen"] += 1
-        to_goal = states[:, 2:] - states[:, :2]  # [x, y, gx, gy]: the imagined state's way to its own goal
-        counts["tail_imagined_steps"] += len(states)
-        counts["user_axis_dominates"] += int((np.abs(to_goal[:, user]).sum(1) > np.abs(to_goal[:, ~user]).sum(1)).sum())
-        counts["away_from_own_goal"] += int(((actions[:, ~user] * to_goal[:, ~user]).sum(1) < 0).sum())
-    return counts

@@ -1,4 +1,4 @@
-"""SAC training for the GoalNav2D variants with stable-baselines3.
+"""SAC training for every task's variants with stable-baselines3 (on the task's registered gymnasium env).
 
 Training always runs on the plain env: IODA changes only what the policy *sees at deployment*,
 so an imagining wrapper here would fill the replay buffer with imagined states.
@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from policies.actor import NumpyActor
-from policies.envs import ENV_ID, GoalNav2DVec, Variant, task
+from policies.tasks import task_of
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ HELDOUT_SEED_OFFSET = 1_000_003
 
 
 def train(
-    variant: Variant, out_path: Path, config: TrainConfig, *, progress_bar: bool = True, verbose: int = 0
+    variant: str, out_path: Path, config: TrainConfig, *, progress_bar: bool = True, verbose: int = 0
 ) -> TrainResult:
     """Train SAC, keep the best checkpoint by periodic evaluation, and save it to ``out_path``."""
     import torch
@@ -63,8 +63,9 @@ def train(
     from stable_baselines3.common.monitor import Monitor
 
     torch.set_num_threads(1)  # tiny networks: more threads only add contention on 2 cores
-    env = Monitor(gym.make(ENV_ID, variant=variant))
-    eval_env = Monitor(gym.make(ENV_ID, variant=variant))
+    env_id = task_of(variant).env_id
+    env = Monitor(gym.make(env_id, variant=variant))
+    eval_env = Monitor(gym.make(env_id, variant=variant))
     eval_env.reset(seed=config.seed + 10_000)
     model = SAC(
         "MlpPolicy",
@@ -100,16 +101,16 @@ def train(
     return TrainResult(out_path, time.perf_counter() - started, float(callback.best_mean_reward))
 
 
-def heldout_tasks(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Starts and goals, both inside the workspace, from a seed stream disjoint from training's."""
+def heldout_tasks(n: int, seed: int, variant: str = "exit-penalty") -> tuple[np.ndarray, np.ndarray]:
+    """Starts and goals of the variant's task, in its familiar area, from a seed stream disjoint from training's."""
     rng = np.random.default_rng(seed + HELDOUT_SEED_OFFSET)
-    return task.sample_inside(rng, n), task.sample_inside(rng, n)
+    return task_of(variant).autonomous_tasks(rng, n)
 
 
-def autonomous_success(actor: NumpyActor, variant: Variant, n: int = 1000, seed: int = 0) -> float:
-    """Share of held-out episodes, starting inside the workspace, in which the policy reaches the goal."""
-    starts, goals = heldout_tasks(n, seed)
-    env = GoalNav2DVec(variant)
+def autonomous_success(actor: NumpyActor, variant: str, n: int = 1000, seed: int = 0) -> float:
+    """Share of held-out episodes, starting in the familiar area, in which the policy reaches the goal."""
+    starts, goals = heldout_tasks(n, seed, variant)
+    env = task_of(variant).vector_env(variant)
     obs = env.reset(starts, goals)
     while not env.done.all():
         obs = env.step(actor(obs)).obs

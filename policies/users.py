@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +28,9 @@ class UserConfig:
     """Bang-bang keys, as a person on a keyboard steers: full left, nothing or full right on each axis."""
     dead_band: float = 0.05
     """With ``keys``: no key is pressed while the remaining distance is within this (metres)."""
+    habit: str = ""
+    """How the user means to use their axes, where a task knows more than one way ("" is the task's usual one;
+    plant watering: ``along``, Sally's, who pours over the flowers while she expects the arm to carry the can)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -64,6 +68,10 @@ class ScriptedUser:
 
     def reset(self) -> None:
         self._seen.clear()
+
+    def act(self, env: Any) -> np.ndarray:
+        """The command for every episode of a goal-navigation vector env (the task interface's ``TaskUser``)."""
+        return self.command(env.pos, env.goal, env.subgoals, env.reached)
 
     def command(self, pos: np.ndarray, goal: np.ndarray, subgoals: np.ndarray, reached: np.ndarray) -> np.ndarray:
         """A full (n, 2) action; the partition keeps only the user's axes."""

@@ -28,6 +28,7 @@ from server.api.problems import FieldProblems, Problem, field_problems
 from server.db.engine import make_engine
 from server.db.migrate import upgrade
 from server.db.writer import RecordWriter
+from server.memory import trim_memory
 from server.pages import PAUSED_PAGE, WITHDRAWN, message_page
 from server.platform import Platform, PlatformError
 from server.settings import Settings
@@ -110,7 +111,8 @@ async def _sweep(platform: Platform, settings: Settings) -> None:
         if gone:
             log.info("abandoned idle participants %s; their seats are offered again", gone)
         # Sessions idle for a tenth of the abandon time (at most 5 minutes) leave memory; their rows stay.
-        platform.evict_idle(min(300.0, settings.abandon_after_minutes * 6))
+        if platform.evict_idle(min(300.0, settings.abandon_after_minutes * 6)):
+            trim_memory()
 
 
 WATCH_EVERY_S = 2.0
@@ -147,7 +149,9 @@ def create_app(settings: Settings, studies: Sequence[str] = (), *, scene: bool =
             max_pending=settings.writer.max_pending,
         )
         # A page that polls keeps its participant alive: it says so well within the idle time.
-        platform = Platform(engine, writer, touch_every_s=min(60.0, settings.abandon_after_minutes * 60 / 4))
+        platform = Platform(
+            engine, writer, touch_every_s=min(60.0, settings.abandon_after_minutes * 60 / 4), served=scene
+        )
         for source in studies:
             platform.install_study(source)
         app.state.platform = platform

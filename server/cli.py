@@ -14,7 +14,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-VARIANTS = ("exit-penalty", "return-first")
+TASKS = ("goal-nav-2d", "plant-watering")
+VARIANTS = ("exit-penalty", "return-first", "spill-stop", "upright-only")
+"""policies.tasks' shipped tasks and their variants, repeated so --help needs no numpy (IODA_TASKS may add more)."""
 CONDITIONS = ("naive", "ioda", "always-project", "ioda-mean", "ioda-follow")
 PROJECTIONS = ("raw-l1", "goal-relative")  # policies.bundle.PROJECTIONS, repeated so --help needs no numpy
 EXIT_USAGE = 2
@@ -49,12 +51,39 @@ def cmd_train(args: argparse.Namespace) -> None:
     _emit({k: v for k, v in info.items() if not isinstance(v, dict)}, args.json)
 
 
+def _variants(args: argparse.Namespace) -> list[str]:
+    """``--variant`` as given, else every variant of ``--task``, else every trained variant of every task."""
+    from policies.artefacts import Manifest
+    from policies.tasks import all_variants, task_named
+
+    if args.variant:
+        if args.task is not None:
+            _belongs(args.task, args.variant)
+        return list(args.variant)
+    if args.task is not None:
+        return list(task_named(args.task).variants)
+    manifest = Manifest()
+    trained = [v for v in all_variants() if manifest.seeds(v)]
+    if not trained:
+        raise CliError("no trained policy in the manifest; run `ioda train --variant VARIANT` first")
+    return trained
+
+
+def _belongs(task: str, variants: Sequence[str]) -> None:
+    from policies.tasks import task_named
+
+    found = task_named(task)
+    for variant in variants:
+        if variant not in found.variants:
+            raise CliError(f"variant {variant!r} is not a variant of {task}; its variants: {', '.join(found.variants)}")
+
+
 def cmd_rollouts(args: argparse.Namespace) -> None:
     from policies.evaluate import Seeds, parse_seeds
     from policies.pipeline import record_rollouts
 
     wanted = parse_seeds(args.policy_seeds) if args.policy_seeds else None
-    for variant in args.variant or VARIANTS:
+    for variant in _variants(args):
         for n in Seeds().check(variant, wanted):
             info = record_rollouts(variant, episodes=args.episodes, seed=args.seed, policy_seed=n)
             _emit({"variant": variant, **info}, args.json)
@@ -66,7 +95,7 @@ def cmd_fit_ood(args: argparse.Namespace) -> None:
     from policies.pipeline import fit_ood
 
     wanted = parse_seeds(args.policy_seeds) if args.policy_seeds else None
-    for variant in args.variant or VARIANTS:
+    for variant in _variants(args):
         for n in Seeds().check(variant, wanted):
             config = SVDDConfig(epochs=args.epochs, seed=args.seed)
             info = fit_ood(variant, config, quantile=args.quantile, policy_seed=n)
@@ -77,11 +106,13 @@ def cmd_fit_ood(args: argparse.Namespace) -> None:
 def cmd_simulate(args: argparse.Namespace) -> None:
     from policies.bundle import DEFAULT_PROJECTION_NAME
     from policies.evaluate import Run, Seeds, describe, evaluate, parse_seeds
-    from policies.layouts import figure1_layouts
+    from policies.tasks import task_of
     from policies.users import UserConfig
 
+    if args.task is not None:
+        _belongs(args.task, [args.variant])
     run = Run(args.variant, args.condition, args.projection or DEFAULT_PROJECTION_NAME, args.detector)
-    layouts = figure1_layouts(args.episodes, seed=args.seed, beyond=tuple(args.beyond))
+    layouts = _layouts(task_of(args.variant), args)
     user = UserConfig(tremor_std=args.tremor, lag_steps=args.lag, seed=args.seed)
     seeds = parse_seeds(args.policy_seeds) if args.policy_seeds else None
     result = evaluate(Seeds(), run, seeds, layouts, user)
@@ -91,8 +122,31 @@ def cmd_simulate(args: argparse.Namespace) -> None:
         print("\n".join(describe(result)))
 
 
+def _layouts(task: Any, args: argparse.Namespace) -> Any:
+    """The task's novel layouts with the options the user gave (``--beyond`` for goal navigation, ``--pots`` for
+    plant watering): an option another task does not have is one line."""
+    options = {k: v for k, v in (("beyond", args.beyond), ("pots", args.pots)) if v is not None}
+    try:
+        return task.novel_layouts(args.episodes, seed=args.seed, **options)
+    except TypeError:
+        raise CliError(f"{', '.join('--' + k for k in options)} does not apply to the task {task.name}") from None
+
+
+def cmd_figure(args: argparse.Namespace) -> None:
+    from analysis.task_figures import figure_for
+    from policies.evaluate import parse_seeds
+
+    seeds = parse_seeds(args.policy_seeds) if args.policy_seeds else None
+    out = Path(args.out or f"out/figure-{args.task}")
+    summary, lines = figure_for(args.task)(out, episodes=args.episodes, seed=args.seed, policy_seeds=seeds)
+    if args.json:
+        _emit(summary, True)
+        return
+    print("\n".join(lines))
+
+
 def cmd_figure1(args: argparse.Namespace) -> None:
-    from analysis.figure1 import PANELS, figure1
+    from analysis.figure1 import describe, figure1
     from policies.evaluate import parse_seeds
 
     seeds = parse_seeds(args.policy_seeds) if args.policy_seeds else None
@@ -100,25 +154,32 @@ def cmd_figure1(args: argparse.Namespace) -> None:
     if args.json:
         _emit(summary, True)
         return
-    for panel in PANELS:
-        entry = summary[panel.key]
-        low, high = entry["ci95"]["success_rate"]
-        per_seed = ", ".join(f"{s}: {v['success_rate']:.1%}" for s, v in entry["per_seed"].items())
-        print(f"{panel.key:>20}: success {entry['success_rate']:.1%} [{low:.1%}, {high:.1%}] (seeds {per_seed})")
-    print(f"wrote {Path(args.out) / 'figure1.png'} and {Path(args.out) / 'figure1.json'}")
+    print("\n".join(describe(summary, Path(args.out))))
 
 
 def cmd_bench(args: argparse.Namespace) -> None:
     from policies.bench import BenchConfig, run_bench
     from policies.bundle import load_bundle
+    from policies.tasks import task_named
 
-    _emit(run_bench(load_bundle(args.variant), BenchConfig(seed=args.seed)), args.json)
+    if args.task is None:  # the 2-D task's benchmark as it always ran: |D| grown to 100,000 states
+        config = BenchConfig(seed=args.seed)
+        variant = args.variant or VARIANTS[0]
+    else:  # a task's benchmark at its shipped |D|, unless --history-states says otherwise
+        config = BenchConfig(seed=args.seed, min_history_states=args.history_states)
+        variant = args.variant or task_named(args.task).variants[0]
+        _belongs(args.task, [variant])
+    _emit(run_bench(load_bundle(variant), config), args.json)
 
 
 def cmd_serve(args: argparse.Namespace) -> None:
+    from server.memory import limit_arenas
+
+    limit_arenas()  # before any serving thread allocates (see server/memory.py)
     from server.app import create_app
     from server.db.engine import make_engine
     from server.headless import DEMO_STUDY, study_source
+    from server.scene.tasks import renderer_for
     from server.serving import serve
     from server.settings import Settings
     from study.definition import load_study
@@ -128,7 +189,10 @@ def cmd_serve(args: argparse.Namespace) -> None:
         sources = [study_source(s) for s in (args.study or [str(DEMO_STUDY)])]
     except FileNotFoundError as exc:
         raise CliError(str(exc)) from exc
-    slugs = [load_study(src).slug for src in sources]  # validate before anything starts
+    definitions = [load_study(src) for src in sources]  # validate before anything starts
+    for definition in definitions:  # a task the scene cannot draw runs headless only: one line, nothing started
+        renderer_for(definition.task)
+    slugs = [d.slug for d in definitions]
     make_engine(settings.database_url).dispose()  # an unreachable database: one line here, not a startup traceback
     app = create_app(settings, sources)
     for slug in slugs:
@@ -362,6 +426,35 @@ def _sizes(text: str) -> list[int]:
     return sizes
 
 
+_VARIANT_HELP = f"one of {', '.join(VARIANTS)} (or a variant of a task in IODA_TASKS)"
+
+
+def _variant(text: str) -> str:
+    """A training variant of some task: the shipped ones without an import, plug-in tasks' through the registry."""
+    if text in VARIANTS:
+        return text
+    try:
+        from policies.tasks import all_variants
+    except ValueError as exc:  # a task module in IODA_TASKS that does not satisfy the interface: say what it lacks
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if text not in all_variants():
+        raise argparse.ArgumentTypeError(f"invalid choice: {text!r} (choose from {', '.join(all_variants())})")
+    return text
+
+
+def _task(text: str) -> str:
+    if text in TASKS:
+        return text
+    try:
+        from policies.tasks import names
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+    if text not in names():
+        raise argparse.ArgumentTypeError(f"invalid choice: {text!r} (choose from {', '.join(names())})")
+    return text
+
+
 def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -380,18 +473,20 @@ def build_parser() -> argparse.ArgumentParser:
         return p
 
     p = add("train", cmd_train, "Train a SAC policy for one variant and record it in the manifest.")
-    p.add_argument("--variant", required=True, choices=VARIANTS)
+    p.add_argument("--variant", required=True, type=_variant, metavar="VARIANT", help=_VARIANT_HELP)
     p.add_argument("--timesteps", type=_positive, default=60_000)
     p.add_argument("--seed", type=int, default=0, help="training seed: 0 is the study's policy, others get seed-N/")
 
     p = add("rollouts", cmd_rollouts, "Record the rollout history D (autonomous rollouts) of each policy.")
-    p.add_argument("--variant", action="append", choices=VARIANTS, help="default: every variant")
+    p.add_argument("--variant", action="append", type=_variant, help="default: --task's, else every trained variant")
+    p.add_argument("--task", type=_task, help=f"one of {', '.join(TASKS)}: its variants")
     p.add_argument("--policy-seeds", help="training seeds, comma-separated (default: every trained one)")
     p.add_argument("--episodes", type=_positive, default=1000)
     p.add_argument("--seed", type=int, default=1, help="seed of the rollouts' starts and goals")
 
     p = add("fit-ood", cmd_fit_ood, "Fit the Deep SVDD detector on D and calibrate the thresholds.")
-    p.add_argument("--variant", action="append", choices=VARIANTS, help="default: every variant")
+    p.add_argument("--variant", action="append", type=_variant, help="default: --task's, else every trained variant")
+    p.add_argument("--task", type=_task, help=f"one of {', '.join(TASKS)}: its variants")
     p.add_argument("--policy-seeds", help="training seeds, comma-separated (default: every trained one)")
     p.add_argument("--quantile", type=float, default=0.99, help="threshold quantile of held-out scores")
     p.add_argument("--epochs", type=_positive, default=SVDD_EPOCHS)
@@ -399,7 +494,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("simulate", cmd_simulate, "Scripted-user episodes on novel tasks under one condition.")
     p.add_argument("--condition", required=True, choices=CONDITIONS)
-    p.add_argument("--variant", required=True, choices=VARIANTS)
+    p.add_argument("--variant", required=True, type=_variant, metavar="VARIANT", help=_VARIANT_HELP)
+    p.add_argument("--task", type=_task, help="the variant's task (checked; default: the one it belongs to)")
     p.add_argument("--episodes", type=_positive, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--detector", choices=("deep-svdd", "knn"), default="deep-svdd")
@@ -411,14 +507,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--beyond",
         type=float,
         nargs=2,
-        default=(0.2, 0.4),
+        default=None,
         metavar=("MIN", "MAX"),
-        help="how far beyond the workspace edge the subgoals lie",
+        help="goal-nav-2d: how far beyond the workspace edge the subgoals lie (default 0.2 0.4)",
     )
+    p.add_argument("--pots", type=_positive, default=None, help="plant-watering: flower pots per layout (default 2)")
 
     p = add("figure1", cmd_figure1, "Reproduce the paper's Figure 1 on every policy seed (PNG + JSON).")
     p.add_argument("--out", default="out/figure1", help="output folder (default: out/figure1)")
     p.add_argument("--episodes", type=_positive, default=100)
+    p.add_argument("--seed", type=int, default=0, help="seed of the layouts and the user")
+    p.add_argument("--policy-seeds", help="training seeds, comma-separated (default: every shipped one)")
+
+    p = add("figure", cmd_figure, "A task's result like Figure 1: its conditions on novel tasks (PNG + JSON).")
+    p.add_argument("--task", required=True, type=_task, help=f"one of {', '.join(TASKS)} (goal-nav-2d: figure1)")
+    p.add_argument("--out", default=None, help="output folder (default: out/figure-TASK)")
+    p.add_argument("--episodes", type=_positive, default=200)
     p.add_argument("--seed", type=int, default=0, help="seed of the layouts and the user")
     p.add_argument("--policy-seeds", help="training seeds, comma-separated (default: every shipped one)")
 
@@ -490,7 +594,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
 
     p = add("bench", cmd_bench, "Benchmark the IODA decision and batched simulation.")
-    p.add_argument("--variant", choices=VARIANTS, default="exit-penalty")
+    p.add_argument("--variant", type=_variant, default=None, help="default: exit-penalty, or --task's first variant")
+    p.add_argument("--task", type=_task, help="benchmark this task at its shipped |D| (default: goal-nav-2d, |D| 100k)")
+    p.add_argument("--history-states", type=_positive, default=None, help="with --task: grow D to this many states")
     p.add_argument("--seed", type=int, default=0)
     return parser
 

@@ -26,8 +26,8 @@ from sqlalchemy.orm import Session
 
 from analysis import files
 from analysis import tables as tidy
-from analysis.tables import COLUMNS, STATE, TABLES, Plans
-from policies.partition import AXES
+from analysis.tables import COLUMNS, TABLES, Plans
+from policies.tasks import task_named
 from server.db.models import Study
 
 __all__ = ["COLUMNS", "TABLES", "Plans", "export_study", "snapshot", "tables", "write_zip"]
@@ -102,14 +102,16 @@ def export_study(session: Session, study_id: int, fileobj: IO[bytes], *, chunk_s
     study = session.get(Study, study_id)
     if study is None:
         raise LookupError(f"no study with id {study_id}")
+    task = task_named(Plans(study.definition_yaml).task)
     manifest = {
         "exported_at": dt.datetime.now(dt.UTC).isoformat(),
         "study": {"slug": study.slug, "title": study.title, "sha256": study.definition_sha256},
         "database": session.get_bind().dialect.name,
         "software": versions(),
         "units": "metres on the task plane; times in UTC; sim_time in seconds from the trial's start",
-        "state_components": list(STATE),
-        "action_axes": list(AXES),
+        "task": task.name,
+        "state_components": list(task.state_names),
+        "action_axes": list(task.axis_names),
     }
     frames = tidy.frames(session.connection(), study_id, chunk_size)
     ordered = {name: frames[name] for name in TABLES}

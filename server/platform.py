@@ -70,6 +70,12 @@ class LiveSession:
     used_at: float = field(default_factory=time.monotonic)
     """``time.monotonic()`` of the last request, key or scene that used the session: idle ones are let go."""
 
+    def __post_init__(self) -> None:
+        # One control value per axis of the study's task.
+        n = len(self.session.task.partition.axes)
+        if len(self.command) != n:
+            self.command, self.keys = np.zeros(n), np.zeros(n)
+
     def set_command(self, value: float, axis: int, *, from_keys: bool = False) -> None:
         self.command[axis] = float(np.clip(value, -1.0, 1.0))
         self.from_keys = from_keys
@@ -78,9 +84,13 @@ class LiveSession:
 
 
 class Platform:
-    def __init__(self, engine: Engine, writer: RecordWriter, *, touch_every_s: float = 60.0) -> None:
+    def __init__(
+        self, engine: Engine, writer: RecordWriter, *, touch_every_s: float = 60.0, served: bool = False
+    ) -> None:
         self.engine = engine
         self.touch_every_s = touch_every_s
+        self.served = served
+        """Whether participants reach this platform in a browser: then it takes only studies whose task it can draw."""
         """How often a page's poll writes ``last_seen_at`` (well within the idle time that abandons a seat)."""
         self.sessions = session_factory(engine)
         self.writer = writer
@@ -111,9 +121,17 @@ class Platform:
 
         Raises:
             StudyDefinitionError: the YAML is malformed or invalid (the message names the field).
-            PlatformError: 409 when the slug exists with another definition.
+            PlatformError: 409 when the slug exists with another definition; 422 on a served platform when the
+                study's task has no scene renderer (it runs headless only).
         """
         definition = load_study(source)
+        if self.served:
+            from server.scene.tasks import NoRenderer, renderer_for
+
+            try:
+                renderer_for(definition.task)
+            except NoRenderer as exc:
+                raise PlatformError(f"task: {exc}", 422) from None
         with self.sessions() as s:
             row = crud.get_study_by_slug(session=s, slug=definition.slug)
             if row is None:
@@ -268,11 +286,11 @@ class Platform:
     def set_command(self, token: str, value: float, *, axis: str | None = None, from_keys: bool = False) -> None:
         """The participant's control input (slider, keyboard); the running trial reads it at its next tick."""
         entry = self._entry(token)
-        axes = entry.session.task.partition.user_axes
-        name = axis or axes[0]
-        if name not in axes:
+        partition = entry.session.task.partition
+        name = axis or partition.user_axes[0]
+        if name not in partition.user_axes:
             raise PlatformError(f"the participant does not control axis {name!r}", 422)
-        entry.set_command(value, ("x", "y").index(name), from_keys=from_keys)
+        entry.set_command(value, partition.axes.index(name), from_keys=from_keys)
 
     def touch(self, token: str) -> None:
         """Record that the participant is still there (a page poll), at most every ``touch_every_s``."""

@@ -79,8 +79,7 @@ class DbSessionStore:
         self.steps.flush()  # resume from what is durable, never from a step still in the buffer
         with self.sessions() as s:
             states = s.scalars(select(Step.next_state).where(Step.trial_id == trial_id).order_by(Step.t)).all()
-        positions = np.array([st[:2] for st in states], dtype=float).reshape(-1, 2)
-        return OpenTrial(trial_id, positions, outcome)
+        return OpenTrial(trial_id, np.array(states, dtype=float), outcome)
 
     @staticmethod
     def _find(s: Session, participant_id: int, plan_index: int, kind: str) -> Trial | None:

@@ -1,6 +1,7 @@
 """What a study *is*: its definition (YAML -> validated model), its design (Latin square, seats) and its plan.
 
-This part is framework-free: it imports only the standard library, numpy, pydantic and pyyaml.
+This part is framework-free: importing it needs only the standard library, numpy, pydantic and pyyaml. Validating a
+study asks its task's module (``policies.tasks``, imported then), which knows what the task's layouts and axes are.
 """
 
 from __future__ import annotations

@@ -17,7 +17,8 @@ Example (YAML)::
       composites:
         - {id: ease, items: [predictable, easy], label: perceived ease}
 
-Measures are named as in ``measures.csv``: the task measures of :data:`TASK_MEASURES`, ``likert_<item>``
+Measures are named as in ``measures.csv``: the task measures of :data:`TASK_MEASURES` and the study's task's own
+(``water_per_pot_l``, ``pots_watered_rate``, ``spilled_l`` for plant watering), ``likert_<item>``
 for a block Likert item, ``<tlx>_raw`` and ``<tlx>_<subscale>`` for a NASA-TLX item, and
 ``scale_<composite>`` for a composite.
 """
@@ -126,8 +127,10 @@ class AnalysisPlan(_Model):
 
 
 def study_measures(definition: StudyDefinition) -> list[str]:
-    """Every measure of ``measures.csv`` that varies by condition, for this study's questionnaires and plan."""
-    names = list(TASK_MEASURES)
+    """Every measure of ``measures.csv`` that varies by condition, for this study's task, questionnaires and plan."""
+    from study.definition import task_named  # the task's module, as the definition asks it
+
+    names = [*TASK_MEASURES, *task_named(definition.task).measures]
     for item in definition.questionnaires.after_block:
         if item.kind == "likert":
             names.append(f"likert_{item.id}")

@@ -5,8 +5,11 @@ questionnaires and the texts a participant reads. :func:`load_study` turns YAML 
 :class:`StudyDefinition` or raises :class:`StudyDefinitionError`, whose message names the field
 path of every problem (``teleop.trials[2].goal: ...``), so an experimenter can fix the file.
 
-Coordinates are metres on the task plane: the workspace is ``[-1, 1]^2`` and the arena the robot
-can physically reach is ``[-2, 2]^2`` (the same numbers as ``policies.envs.task.SPEC``).
+A study names its task (``task: goal-nav-2d``, the default, or ``task: plant-watering``). What a layout's
+start, goal and subgoals are, which axes a participant may own, the policy variants and the pace are the
+task's: they are checked against its module (``policies.tasks``), imported when a study is first validated, so
+that importing this package stays framework-free. Coordinates are the task's (metres on its plane); for the
+default task the workspace is ``[-1, 1]^2`` and the arena the robot can physically reach ``[-2, 2]^2``.
 """
 
 from __future__ import annotations
@@ -16,41 +19,49 @@ import hashlib
 import json
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, get_args
 from urllib.parse import urlsplit
 
 import yaml
 from pydantic import (
     AfterValidator,
     BaseModel,
-    BeforeValidator,
     ConfigDict,
     Field,
+    SerializerFunctionWrapHandler,
     StringConstraints,
     ValidationError,
+    ValidatorFunctionWrapHandler,
+    model_serializer,
     model_validator,
 )
 
 from study.analysis_plan import AnalysisPlan, plan_problems
 
+if TYPE_CHECKING:
+    from policies.tasks import Task
+
 Condition = Literal["naive", "ioda", "always-project", "ioda-mean", "ioda-follow"]
 CONDITIONS: tuple[Condition, ...] = ("naive", "ioda", "always-project")
 """The paper's conditions, the demo's; a study may list the ``ioda-…`` variants beyond the paper too."""
-PolicyVariant = Literal["exit-penalty", "return-first"]
-Axis = Literal["x", "y"]
+PolicyVariant = str
+"""A training variant of the study's task (``exit-penalty``, ``return-first``; ``spill-stop``, ``upright-only``)."""
+Axis = str
+"""An action axis of the study's task."""
 AXES: tuple[Axis, ...] = ("x", "y")
+"""The default task's axes."""
+DEFAULT_TASK = "goal-nav-2d"
+"""The task of a study that names none (``policies.tasks.DEFAULT_TASK``; repeated so this module imports no task)."""
 TlxSubscaleName = Literal["mental", "physical", "temporal", "performance", "effort", "frustration"]
 WORKSPACE = 1.0
-"""Half-width of the square workspace the policy was trained in."""
+"""Half-width of the default task's square workspace, the one its policies were trained in."""
 ARENA = 2.0
-"""Half-width of the square the robot can reach; every coordinate must lie in it."""
+"""Half-width of the square the default task's robot can reach."""
 TLX_MIN, TLX_MAX, TLX_STEP = 0, 100, 5
-TRAINED_STEP = 0.05
-"""Metres per control tick at full command that the shipped policies were trained with (``SPEC.max_step``)."""
-STEP_BOUNDS = (0.005, 0.1)
-"""Metres per tick a study's pace may give: below, the robot crawls; above, it jumps (policy and detector saw 0.05)."""
 
 # The raw NASA-TLX wording of Hart & Staveland (1988): subscale -> (title, question).
 TLX_SUBSCALES: dict[TlxSubscaleName, tuple[str, str]] = {
@@ -82,16 +93,32 @@ class _Located(ValueError):
         self.problems = problems
 
 
-def _inside_workspace(p: tuple[float, float]) -> tuple[float, float]:
-    if max(abs(p[0]), abs(p[1])) > WORKSPACE:
-        raise ValueError(f"must lie inside the workspace [-{WORKSPACE:g}, {WORKSPACE:g}]^2, got {list(p)}")
-    return p
+_TASK: ContextVar[Task | None] = ContextVar("study_task", default=None)
+"""The task of the study being validated: its layouts, axes and variants are checked against it."""
 
 
-def _pair(value: Any) -> Any:
-    if not isinstance(value, list | tuple) or len(value) != 2:
-        raise ValueError(f"must be a point [x, y], got {value!r}")
-    return value
+def task_named(name: str) -> Task:
+    """The registered task of that name (``policies.tasks``, imported on first use); ValueError naming the tasks."""
+    from policies.tasks import task_named as lookup
+
+    return lookup(name)
+
+
+@contextmanager
+def _validating(name: object) -> Iterator[None]:
+    try:
+        task = task_named(name) if isinstance(name, str) else None
+    except ValueError:
+        task = None  # the task field reports it
+    token = _TASK.set(task)
+    try:
+        yield
+    finally:
+        _TASK.reset(token)
+
+
+def _task() -> Task | None:
+    return _TASK.get()
 
 
 def _unique(values: tuple[str, ...]) -> tuple[str, ...]:
@@ -104,9 +131,23 @@ def _unique(values: tuple[str, ...]) -> tuple[str, ...]:
 
 
 def _user_axes(axes: tuple[str, ...]) -> tuple[str, ...]:
-    if len(set(axes)) >= len(AXES):
-        raise ValueError(f"the policy must keep at least one axis; the participant cannot control all of {AXES}")
+    task = _task()
+    problems = task.user_axis_problems(axes) if task is not None else []
+    if problems:
+        raise _Located(list(problems))
     return axes
+
+
+def _known_task(name: str) -> str:
+    task_named(name)  # raises, naming the tasks there are
+    return name
+
+
+def _variant(name: str) -> str:
+    task = _task()
+    if task is not None and name not in task.variants:
+        raise ValueError(f"unknown variant {name!r} of {task.name}; expected one of {', '.join(task.variants)}")
+    return name
 
 
 def _matching(pattern: str, what: str) -> AfterValidator:
@@ -118,10 +159,9 @@ def _matching(pattern: str, what: str) -> AfterValidator:
     return AfterValidator(check)
 
 
-Coord = Annotated[float, Field(ge=-ARENA, le=ARENA, allow_inf_nan=False)]
-Point = Annotated[tuple[Coord, Coord], BeforeValidator(_pair)]
-"""``[x, y]``, finite and inside the arena."""
-Goal = Annotated[Point, AfterValidator(_inside_workspace)]
+Coord = Annotated[float, Field(allow_inf_nan=False)]
+Vector = tuple[Coord, ...]
+"""Finite numbers: a start, goal or subgoal, whose length and bounds the study's task checks."""
 Unit = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
 Text = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1)]
 ItemId = Annotated[str, _matching(r"[a-z][a-z0-9_]{0,39}", "a lowercase letter then up to 39 of a-z, 0-9, _")]
@@ -148,11 +188,27 @@ class Familiarisation(_Model):
 
 
 class Layout(_Model):
-    """A task layout: where the robot starts, the subgoals to visit in order, and the goal."""
+    """A task layout: where the robot starts, the subgoals of the novel task in order, and the goal.
 
-    start: Point
-    goal: Goal
-    subgoals: tuple[Point, ...] = ()
+    What each is, is the task's: ``[x, y]`` points for goal navigation, whose goal lies inside the workspace; for
+    plant watering a start ``[x, y]`` or ``[x, y, tilt]``, and flower pots ``[x, y]`` or ``[x, y, litres]``.
+    """
+
+    start: Vector
+    goal: Vector
+    subgoals: tuple[Vector, ...] = ()
+
+    PRACTICE: ClassVar[bool] = False
+    """The practice try's layouts show only what the participant has seen (the task says what that is)."""
+
+    @model_validator(mode="after")
+    def _fits_the_task(self) -> Layout:
+        task = _task()
+        if task is not None:
+            problems = task.layout_problems(self.start, self.goal, self.subgoals, practice=self.PRACTICE)
+            if problems:
+                raise _Located(list(problems))
+        return self
 
 
 class PracticeTrial(Layout):
@@ -162,8 +218,7 @@ class PracticeTrial(Layout):
     whole layout lies inside the workspace, so the practice shows nothing the participant has not seen.
     """
 
-    start: Annotated[Point, AfterValidator(_inside_workspace)]
-    subgoals: tuple[Annotated[Point, AfterValidator(_inside_workspace)], ...] = ()
+    PRACTICE: ClassVar[bool] = True
     time_limit_s: float = Field(15.0, gt=0.0, le=120.0)
 
 
@@ -172,6 +227,15 @@ class PredictionTrial(Layout):
 
     user_command: dict[Axis, Unit]
     """The participant's control value on each of their axes, as they are told it."""
+
+    @model_validator(mode="after")
+    def _known_axes(self) -> PredictionTrial:
+        task = _task()
+        unknown = [a for a in self.user_command if task is not None and a not in task.axis_names]
+        if unknown:
+            names = ", ".join(task.axis_names) if task is not None else ""
+            raise _Located([(("user_command", a), f"unknown axis {a!r}; the task's axes are {names}") for a in unknown])
+        return self
     steps_ahead: int = Field(10, ge=1, le=200)
     condition: Literal["naive", "ioda", "always-project", "each"] = "each"
     """The condition whose policy moves the robot; ``each`` repeats the trial once per condition."""
@@ -327,10 +391,12 @@ class StudyDefinition(_Model):
     """URL-safe identifier used in the join link."""
     title: Text
     description: str = ""
+    task: Annotated[str, AfterValidator(_known_task)] = DEFAULT_TASK
+    """The task the study runs (``policies.tasks``): its env, policies, layouts, scripted user and measures."""
     conditions: Annotated[tuple[Condition, ...], AfterValidator(_unique)]
-    policy_variant: PolicyVariant
+    policy_variant: Annotated[PolicyVariant, AfterValidator(_variant)]
     user_axes: Annotated[tuple[Axis, ...], AfterValidator(_unique), AfterValidator(_user_axes)] = ("x",)
-    """Axes the participant controls; the policy controls the rest, so not all of them."""
+    """Axes the participant controls (default: the task's); the policy controls the rest, so not all of them."""
     familiarisation: Familiarisation = Familiarisation()
     predictions: tuple[PredictionTrial, ...] = ()
     teleop: Teleop
@@ -344,22 +410,49 @@ class StudyDefinition(_Model):
     analysis: AnalysisPlan | None = None
     """The hypotheses the analysis tests first (see :mod:`study.analysis_plan`); without it all is exploratory."""
 
+    @model_validator(mode="wrap")
+    @classmethod
+    def _in_its_task(cls, data: Any, handler: ValidatorFunctionWrapHandler) -> StudyDefinition:
+        """Validate with the study's task in force (layouts, axes, variant), its defaults filled in first."""
+        name = data.get("task", DEFAULT_TASK) if isinstance(data, Mapping) else DEFAULT_TASK
+        with _validating(name):
+            task = _task()
+            if task is not None and isinstance(data, Mapping):
+                data = dict(data)
+                data.setdefault("user_axes", list(task.default_user_axes))
+                if isinstance(data.get("pace", {}), Mapping):
+                    data["pace"] = {"robot_speed": task.robot_speed, **data.get("pace", {})}
+            return handler(data)  # type: ignore[no-any-return]
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # A study of the default task dumps (and hashes) as it did before studies named their task.
+        out: dict[str, Any] = handler(self)
+        if out.get("task") == DEFAULT_TASK:
+            out.pop("task")
+        return out
+
     @model_validator(mode="after")
     def _cross_check(self) -> StudyDefinition:
         problems: list[tuple[tuple[str | int, ...], str]] = []
         for i, trial in enumerate(self.predictions):
             if trial.condition != "each" and trial.condition not in self.conditions:
                 problems.append((("predictions", i, "condition"), f"{trial.condition!r} is not a study condition"))
-            if set(trial.user_command) != set(self.user_axes):
-                want = ", ".join(self.user_axes)
+            want = ", ".join(self.user_axes)
+            for axis in trial.user_command:
+                if axis not in self.user_axes:
+                    where = ("predictions", i, "user_command", axis)
+                    problems.append((where, f"the policy drives {axis}; the participant's axes are {want}"))
+            if not set(self.user_axes) <= set(trial.user_command):
                 problems.append((("predictions", i, "user_command"), f"needs exactly the user axes ({want})"))
-        lo, hi = STEP_BOUNDS
+        task = task_named(self.task)
+        lo, hi = task.step_bounds
         if not lo <= self.step_length <= hi:
             problems.append(
                 (
                     ("pace", "robot_speed"),
                     f"{self.pace.robot_speed:g} m/s at {self.control_rate_hz} Hz is {self.step_length:.4g} m a tick; "
-                    f"keep it within {lo:g}-{hi:g} m (the policies were trained at {TRAINED_STEP:g})",
+                    f"keep it within {lo:g}-{hi:g} m (the policies were trained at {task.trained_step:g})",
                 )
             )
         problems += [(("analysis", *loc), msg) for loc, msg in plan_problems(self)]

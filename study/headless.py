@@ -13,9 +13,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from policies.envs import task as task_math
 from policies.projection import Projector
-from policies.users import ScriptedUser, UserConfig
+from policies.tasks import TaskUser
+from policies.users import UserConfig
 from study.definition import LikertItem, TextItem, TlxSubscale
 from study.records import RecordSink
 from study.session import ParticipantSession
@@ -48,25 +48,29 @@ class ScriptedParticipantConfig:
 def expected_position(
     session: ParticipantSession, start: np.ndarray, goal: np.ndarray, command: np.ndarray, steps: int
 ) -> np.ndarray:
-    """W iterated ``steps`` times: at each state, the action recorded at the nearest state of D."""
-    history = session.task.seen_history(session.participant.watched)
-    projector = Projector(history.states, session.task.bundle.projection)
-    pos = np.asarray(start, float).copy()
+    """W iterated ``steps`` times: at each state, the action recorded at the nearest state of D (with the
+    participant's own command on their axes), stepped by the task's env at the study's pace."""
+    study_task = session.task
+    history = study_task.seen_history(session.participant.watched)
+    projector = Projector(history.states, study_task.bundle.projection)
+    env = study_task.task.vector_env(study_task.variant, study_task.spec, max_steps=None)
+    first, target, _ = study_task.task.layout_arrays(start, goal, [])
+    env.reset(first[None], target[None], novel=True)
     for _ in range(steps):
-        _, idx = projector.nearest(np.concatenate([pos, goal]))
-        action = session.task.partition.combine(command, history.actions[int(idx)])
-        pos = task_math.move(pos, action, session.task.spec)
-    return pos
+        _, idx = projector.nearest(env.state()[0])
+        env.step(study_task.partition.combine(command, history.actions[int(idx)])[None])
+        env.done[:] = False  # W is asked where the robot is after k steps, goal or not
+    return env.pos[0].copy()
 
 
-def scripted_user(session: ParticipantSession, config: ScriptedParticipantConfig) -> ScriptedUser:
-    """The participant's steering, at the study's pace and control rate."""
+def scripted_user(session: ParticipantSession, config: ScriptedParticipantConfig) -> TaskUser:
+    """The participant's steering (the task's scripted user), at the study's pace and control rate."""
     hz = session.definition.control_rate_hz
     lag = config.lag_steps if config.reaction_ms is None else UserConfig.lag_for(config.reaction_ms, hz)
     user = UserConfig(
         tremor_std=config.tremor_std, lag_steps=lag, keys=config.keys, dead_band=config.dead_band, seed=config.seed
     )
-    return ScriptedUser(user, session.task.spec)
+    return session.task.task.scripted_user(user, session.task.spec)
 
 
 def skip_to(session: ParticipantSession, phase: str) -> None:
@@ -82,7 +86,7 @@ def skip_to(session: ParticipantSession, phase: str) -> None:
         elif current in ("practice", "teleop"):  # left alone until its time is up
             trial = session.start_teleop()
             while not trial.done:
-                session.store.steps.submit(trial.tick(np.zeros(2))[0])
+                session.store.steps.submit(trial.tick(np.zeros(len(trial.task.axes)))[0])
             session.finish_teleop(trial)
         elif current in ("questionnaire", "final_questionnaire"):
             session.submit_answers(scripted_answers(session, 0.5, np.random.default_rng(0)))
@@ -90,13 +94,12 @@ def skip_to(session: ParticipantSession, phase: str) -> None:
             raise ValueError(f"skip_to({phase!r}) cannot skip a {current} step")
 
 
-def scripted_command(trial: TeleopTrial, user: ScriptedUser) -> np.ndarray:
+def scripted_command(trial: TeleopTrial, user: TaskUser) -> np.ndarray:
     """The scripted user's command for the trial's current state."""
-    env = trial.env
-    return user.command(env.pos, env.goal, env.subgoals, env.reached)[0]
+    return user.act(trial.env)[0]
 
 
-def drive_teleop(trial: TeleopTrial, user: ScriptedUser, sink: RecordSink) -> None:
+def drive_teleop(trial: TeleopTrial, user: TaskUser, sink: RecordSink) -> None:
     """Run a trial to its end with a scripted user, as fast as the machine allows."""
     while not trial.done:
         record, _ = trial.tick(scripted_command(trial, user))
@@ -106,9 +109,9 @@ def drive_teleop(trial: TeleopTrial, user: ScriptedUser, sink: RecordSink) -> No
 def run_participant(session: ParticipantSession, config: ScriptedParticipantConfig) -> None:
     """Walk the session from wherever it stands to the completion step."""
     rng = np.random.default_rng(config.seed)
-    users: dict[str | None, ScriptedUser] = {}  # one per condition that overrides the user, else the shared one
+    users: dict[str | None, TaskUser] = {}  # one per condition that overrides the user, else the shared one
 
-    def user_for(condition: str | None) -> ScriptedUser:
+    def user_for(condition: str | None) -> TaskUser:
         own = config.under(condition)
         key = condition if own is not config else None
         if key not in users:

@@ -40,9 +40,9 @@ class MemoryStore:
         for tid, row in self.trials.items():
             if (row["participant_id"], row["plan_index"], row["kind"]) == (participant_id, plan_index, kind):
                 steps = sorted((r for r in self.steps.records if r.trial_id == tid), key=lambda r: r.t)
-                pos = np.array([r.next_state[:2] for r in steps], dtype=float).reshape(-1, 2)
+                states = np.array([r.next_state for r in steps], dtype=float)
                 clicked = next((p["clicked"] for p in self.predictions if p["trial_id"] == tid), None)
-                return OpenTrial(tid, pos, row["outcome"], clicked)
+                return OpenTrial(tid, states, row["outcome"], clicked)
         tid = len(self.trials) + 1
         self.trials[tid] = {
             "participant_id": participant_id,

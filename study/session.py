@@ -13,7 +13,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from policies.envs import SPEC
 from study.answers import Answer, check_answers
 from study.definition import (
     Completion,
@@ -39,8 +38,8 @@ class OpenTrial:
     """A trial row, new or found again on resume, with the positions logged for it so far."""
 
     id: int
-    positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    """The robot's position after each logged step (a teleop or practice trial), in order."""
+    states: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """The state after each logged step (a teleop or practice trial: its ``next_state``), in order."""
     outcome: str | None = None
     """Set when the trial was already closed (a reload after the click, before the step moved on)."""
     clicked: list[float] | None = None
@@ -157,7 +156,9 @@ class ParticipantSession:
         episode, states = self.rollout()
         h = self.task.bundle.history
         rows = np.flatnonzero(h.episode == episode)
-        layout = {"episode": episode, "start": states[0, :2].tolist(), "goal": states[0, 2:].tolist()}
+        task = self.task.task
+        first = states[0]
+        layout = {"episode": episode, "start": first[list(task.start)].tolist(), "goal": task.goals(first).tolist()}
         trial = self.store.open_trial(self.participant.id, self._offset, "familiarisation", None, None, layout)
         scores = self.task.bundle.svdd.score(h.states[rows])
         flags = scores > self.task.bundle.svdd.threshold
@@ -169,7 +170,7 @@ class ParticipantSession:
                     t=t,
                     sim_time=t / self.definition.control_rate_hz,
                     state=h.states[row].astype(float).tolist(),
-                    user_action=[0.0, 0.0],
+                    user_action=[0.0] * len(task.axes),
                     policy_action=act,
                     executed_action=act,
                     condition=None,
@@ -189,8 +190,7 @@ class ParticipantSession:
         step = self._expect("prediction")
         trial = step.payload
         assert isinstance(trial, PredictionTrial)
-        axes = ("x", "y")
-        command = np.array([float(trial.user_command.get(a, 0.0)) for a in axes])  # type: ignore[call-overload]
+        command = np.array([float(trial.user_command.get(a, 0.0)) for a in self.task.task.axis_names])
         return PredictionPrompt(trial, command, step.label)
 
     def _prediction_row(self, trial: PredictionTrial) -> OpenTrial:
@@ -220,8 +220,9 @@ class ParticipantSession:
         end with :meth:`advance` once the outcome has been shown (a reload before then shows it again)."""
         prompt = self.prediction()
         click = np.asarray(clicked, float)
-        if click.shape != (2,) or not np.all(np.isfinite(click)) or np.any(np.abs(click) > SPEC.arena * 2):
-            raise SessionError(f"a prediction is a point on the plane within ±{SPEC.arena * 2}, got {list(clicked)}")
+        bound = self.task.task.plane.click_bound
+        if click.shape != (2,) or not np.all(np.isfinite(click)) or np.any(np.abs(click) > bound):
+            raise SessionError(f"a prediction is a point on the plane within ±{bound}, got {list(clicked)}")
         trial = prompt.trial
         row = self._prediction_row(trial)
         if row.outcome is not None:  # already answered before a reload: keep the first answer only
@@ -236,7 +237,7 @@ class ParticipantSession:
             row.id,
             {
                 "condition": self.step.condition,
-                "state_shown": [*trial.start, *trial.goal],
+                "state_shown": self.task.task.state_of(trial.start, trial.goal).tolist(),
                 "user_command": prompt.command.tolist(),
                 "steps_ahead": trial.steps_ahead,
                 "clicked": click.tolist(),
@@ -280,10 +281,8 @@ class ParticipantSession:
             time_limit_s=time_limit,
             spec=self.task.spec,
         )
-        if len(row.positions):
-            subs = np.asarray(layout.subgoals, float).reshape(-1, 2)
-            near = np.linalg.norm(row.positions[:, None, :] - subs[None], axis=2) <= SPEC.subgoal_tolerance
-            trial.resume(row.positions, near.any(axis=0).tolist())
+        if len(row.states):
+            trial.resume(row.states)
         if row.outcome is not None:
             trial.outcome, trial.closed = row.outcome, True  # type: ignore[assignment]
         return trial

@@ -8,17 +8,18 @@ SVDD, fitted on the full history, of which the watched rollouts are a sample.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
 from policies.bundle import Bundle, load_bundle
 from policies.controllers import Controller, make_controller
-from policies.envs import SPEC, GoalNav2DVec, TaskSpec
 from policies.history import History
 from policies.partition import Partition
 from policies.projection import Projector
+from policies.tasks import Task
 from study.definition import StudyDefinition
 
 
@@ -36,22 +37,25 @@ class Outcome:
 class StudyTask:
     """One policy variant's artefacts, shared read-only by every participant of a study, at the study's pace.
 
-    ``spec`` is the task as the study runs it: the trained geometry, with the distance per tick of the
-    study's pace (``StudyDefinition.step_length``).
+    ``task`` is the variant's task (its module, :mod:`policies.tasks`); ``spec`` is the task as the study runs it:
+    the trained geometry, with the distance per tick of the study's pace (``StudyDefinition.step_length``).
     """
 
-    def __init__(self, bundle: Bundle, partition: Partition, spec: TaskSpec = SPEC) -> None:
+    def __init__(self, bundle: Bundle, partition: Partition, spec: Any = None) -> None:
         self.bundle = bundle
+        self.task: Task = bundle.task
         self.partition = partition
-        self.spec = spec
+        self.spec = spec if spec is not None else self.task.spec
         self._slices = bundle.history.episode_slices()
         self._episode_ids = np.array([int(bundle.history.episode[s.start]) for s in self._slices])
         self._lengths = np.array([s.stop - s.start for s in self._slices])
 
     @classmethod
-    def load(cls, variant: str, user_axes: Sequence[str], step_length: float = SPEC.max_step) -> StudyTask:
-        spec = SPEC if step_length == SPEC.max_step else replace(SPEC, max_step=step_length)
-        return cls(_bundle(variant), Partition.of(user_axes), spec)
+    def load(cls, variant: str, user_axes: Sequence[str], step_length: float | None = None) -> StudyTask:
+        bundle = _bundle(variant)
+        task = bundle.task
+        spec = task.spec if step_length is None else task.spec_at(step_length)
+        return cls(bundle, task.partition(user_axes), spec)
 
     @classmethod
     def of(cls, definition: StudyDefinition) -> StudyTask:
@@ -61,7 +65,7 @@ class StudyTask:
     @property
     def playback_ticks(self) -> float:
         """Study ticks one recorded step of D lasts at the study's pace (D was recorded at the trained step)."""
-        return SPEC.max_step / self.spec.max_step
+        return float(self.task.trained_step / self.spec.max_step)
 
     @property
     def variant(self) -> str:
@@ -101,8 +105,9 @@ class StudyTask:
         steps: int,
     ) -> Outcome:
         """The true outcome of a prediction trial: ``steps`` ticks of u∘a from ``start``."""
-        env = GoalNav2DVec(self.bundle.variant, self.spec, max_steps=None)  # type: ignore[arg-type]
-        obs = env.reset(np.array([start], float), np.array([goal], float), novel=True)
+        env = self.task.vector_env(self.bundle.variant, self.spec, max_steps=None)
+        first, target, _ = self.task.layout_arrays(start, goal, [])
+        obs = env.reset(first[None], target[None], novel=True)
         path = [env.pos[0].copy()]
         for _ in range(steps):
             a = controller.decide(obs).action

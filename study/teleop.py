@@ -10,13 +10,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from policies.controllers import Controller, Decision, decide_each
-from policies.envs import SPEC, GoalNav2DVec, TaskSpec
 from policies.partition import Partition
+from policies.tasks import task_of
 from study.records import StepRecord, utcnow
 
 Outcome = Literal["success", "timeout"]
@@ -48,43 +48,42 @@ class TeleopTrial:
         subgoals: Sequence[Sequence[float]],
         control_hz: float,
         time_limit_s: float,
-        spec: TaskSpec = SPEC,
+        spec: Any = None,
     ) -> None:
+        """A trial of the variant's task; ``start``, ``goal`` and ``subgoals`` as the study's layout gives them."""
         self.trial_id = trial_id
         self.condition = condition
         self.controller = controller
         self.partition = partition
         self.control_hz = control_hz
         self.max_steps = max(1, round(time_limit_s * control_hz))
+        task = self.task = task_of(variant)
         # The trial's length is the study's (time limit x control rate), never the training episode's.
-        self.env = GoalNav2DVec(variant, spec, max_steps=None)  # type: ignore[arg-type]
-        subs = np.asarray(subgoals, float).reshape(1, -1, 2)
-        self.obs = self.env.reset(np.array([start], float), np.array([goal], float), subs, novel=True)
+        self.env = task.vector_env(variant, spec, max_steps=None)
+        first, target, subs = task.layout_arrays(start, goal, subgoals)
+        self.obs = self.env.reset(first[None], target[None], subs[None], novel=True)
         self.t = 0
         self.outcome: Outcome | None = None
         self.closed = False
         """Whether the trial's row has its outcome (the session closes it once, at once when it ends)."""
-        self.path_so_far = np.asarray(start, float).reshape(1, 2)
+        self.path_so_far = self.env.pos[:1].copy()
         """Where the robot has been when the trial (re)starts: the start, and on resume every logged position."""
 
-    def resume(self, positions: np.ndarray, reached: Sequence[bool]) -> None:
-        """Continue after the logged steps: ``positions`` is the robot's position after each, in order.
+    def resume(self, states: np.ndarray) -> None:
+        """Continue after the logged steps: ``states`` is the state after each (its ``next_state``), in order.
 
-        A trial whose log already reaches its time limit, or ends at the goal after every subgoal, is over:
-        it is never ticked again (no step past the limit, whatever the moment the process stopped).
+        The task's env takes its progress from them (subgoals reached, water poured). A trial whose log already
+        reaches its time limit, or ends at the goal after every subgoal, is over: it is never ticked again (no step
+        past the limit, whatever the moment the process stopped).
         """
-        positions = np.asarray(positions, float).reshape(-1, 2)
-        if not len(positions):
+        states = np.asarray(states, float).reshape(-1, len(self.task.state))
+        if not len(states):
             return
-        self.path_so_far = np.vstack([self.path_so_far[:1], positions])
-        self.env.pos[0] = positions[-1]
-        self.env.reached[0] = np.asarray(reached, bool) | ~self.env.has_subgoal[0]
-        self.env.path_length[0] = float(np.linalg.norm(np.diff(self.path_so_far, axis=0), axis=1).sum())
-        self.env.t[0] = self.t = len(positions)
+        self.path_so_far = np.vstack([self.path_so_far[:1], self.task.positions(states)])
+        self.env.resume(states)
+        self.t = len(states)
         self.obs = self.env.obs()
-        spec = self.env.spec
-        at_goal = bool(np.linalg.norm(positions[-1] - self.env.goal[0]) <= spec.goal_tolerance)
-        if at_goal and self.env.reached[0].all():
+        if self.env.success[0]:
             self.outcome = "success"
         elif self.t >= self.max_steps:
             self.outcome = "timeout"
@@ -167,13 +166,13 @@ def tick_all(
     executed = [t.partition.combine(u, d.action[0]) for t, u, d in zip(trials, us, decisions, strict=True)]
     groups: dict[tuple[object, ...], list[int]] = {}
     for i, t in enumerate(trials):
-        groups.setdefault((t.env.variant, t.env.spec, t.env.max_steps, t.env.novel), []).append(i)
+        groups.setdefault(t.env.kind(), []).append(i)
     for rows in groups.values():
         envs = [trials[i].env for i in rows]
         if len(envs) == 1:
             envs[0].step(executed[rows[0]][None, :])
             continue
-        joined = GoalNav2DVec.join(envs)
+        joined = type(envs[0]).join(envs)
         joined.step(np.stack([executed[i] for i in rows]))
         joined.split(envs)
     return [

@@ -11,6 +11,15 @@ from policies.actor import NumpyActor
 from policies.history import History
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """``scripts/test.sh`` runs the suite on two pytest-xdist workers, ``--dist loadgroup``: a file's tests stay on one
+    worker (its module fixtures, a trained task or a served platform, are built once), and the browser tests share one
+    group, so that two Chromiums never render in software side by side while their latency is measured."""
+    for item in items:
+        group = "browser" if item.path.parent.name == "e2e" else str(item.path)
+        item.add_marker(pytest.mark.xdist_group(group))
+
+
 def random_actor(state_dim: int = 4, hidden: int = 16, seed: int = 0) -> NumpyActor:
     rng = np.random.default_rng(seed)
     dims = [state_dim, hidden, hidden, 2]

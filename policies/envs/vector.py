@@ -1,40 +1,18 @@
-"""Many GoalNav2D episodes stepped in lock-step with numpy.
-
-Unlike gymnasium's auto-resetting vector envs, finished episodes freeze until every one is done:
-that is what evaluation, rollout recording and batched scripted-user runs all want.
-"""
+"""Many GoalNav2D episodes stepped in lock-step with numpy (see :mod:`policies.envs.lockstep`)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
 from policies.envs import task
+from policies.envs.lockstep import LockStep, StepResult
 from policies.envs.task import SPEC, TaskSpec, Variant
 
-_ROWS = ("pos", "goal", "t", "done", "at_goal", "success", "path_length")
-"""Per-episode state, one leading row each."""
-_PADDED = {"subgoals": np.nan, "has_subgoal": False, "reached": True}
-"""Per-subgoal state, and what an absent subgoal slot holds."""
+__all__ = ["GoalNav2DVec", "StepResult"]
 
-
-@dataclass
-class StepResult:
-    obs: np.ndarray
-    reward: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    active: np.ndarray
-    """Which episodes were still running *before* this step (their action was applied)."""
-
-
-_SPEC_LIMIT = -1
-"""``max_steps`` default: the training episode's limit, ``spec.max_episode_steps``."""
-
-
-class GoalNav2DVec:
+class GoalNav2DVec(LockStep):
     """Vectorised GoalNav2D: ``n`` episodes, one numpy array per quantity.
 
     ``max_steps`` truncates an episode: by default the training episode's limit (training, evaluation,
@@ -42,12 +20,12 @@ class GoalNav2DVec:
     trial itself ends it (a 30 s trial at 20 Hz is 600 steps, three training episodes).
     """
 
-    def __init__(self, variant: Variant, spec: TaskSpec = SPEC, *, max_steps: int | None = _SPEC_LIMIT) -> None:
-        if variant not in task.VARIANTS:
-            raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(task.VARIANTS)}")
-        self.variant = variant
-        self.spec = spec
-        self.max_steps = spec.max_episode_steps if max_steps == _SPEC_LIMIT else max_steps
+    VARIANTS: ClassVar[tuple[str, ...]] = task.VARIANTS
+    DEFAULT_SPEC: ClassVar[TaskSpec] = SPEC
+    variant: Variant
+    spec: TaskSpec
+    ROWS: ClassVar[tuple[str, ...]] = ("pos", "goal", "t", "done", "at_goal", "success", "path_length")
+    PADDED: ClassVar[dict[str, Any]] = {"subgoals": np.nan, "has_subgoal": False, "reached": True}
 
     def reset(
         self,
@@ -72,49 +50,27 @@ class GoalNav2DVec:
         self.path_length = np.zeros(n)
         return self.obs()
 
-    @property
-    def n(self) -> int:
-        return len(self.pos)
-
-    @classmethod
-    def join(cls, envs: Sequence[GoalNav2DVec]) -> GoalNav2DVec:
-        """One env whose rows are the rows of ``envs`` (same variant, spec and novelty), for one step of all.
-
-        Subgoal slots are padded with absent (NaN, already reached) ones; :meth:`split` writes back.
-        """
-        first = envs[0]
-        if any(_kind(e) != _kind(first) for e in envs):
-            raise ValueError("only envs of one variant, spec, step limit and novelty can step together")
-        k = max(e.subgoals.shape[1] for e in envs)
-        n = sum(e.n for e in envs)
-        out = cls(first.variant, first.spec, max_steps=first.max_steps)
-        for name, pad in _PADDED.items():
-            like = getattr(first, name)
-            joined = np.full((n, k, *like.shape[2:]), pad, dtype=like.dtype)
-            at = 0
-            for e in envs:
-                part = getattr(e, name)
-                joined[at : at + e.n, : part.shape[1]] = part
-                at += e.n
-            setattr(out, name, joined)
-        for name in _ROWS:
-            setattr(out, name, np.concatenate([getattr(e, name) for e in envs]))
-        out.novel = first.novel
-        return out
-
-    def split(self, envs: Sequence[GoalNav2DVec]) -> None:
-        """Write this joined env's rows back into the envs it was joined from."""
-        at = 0
-        for e in envs:
-            rows = slice(at, at + e.n)
-            k = e.subgoals.shape[1]
-            for name in _ROWS:
-                setattr(e, name, getattr(self, name)[rows])
-            e.reached = self.reached[rows, :k]
-            at += e.n
+    def state(self) -> np.ndarray:
+        """The observation in float64 (the projection's queries and W's steps use it uncast)."""
+        return np.concatenate([self.pos, self.goal], axis=1)
 
     def obs(self) -> np.ndarray:
         return np.concatenate([self.pos, self.goal], axis=1).astype(np.float32)
+
+    def resume(self, states: np.ndarray) -> None:
+        """Continue a one-episode env after its logged steps: ``states`` are their next states, in order.
+
+        The robot is where the last one left it, every subgoal it came near is reached, and the goal counts as
+        reached (with success if every subgoal was) when the last position is at it.
+        """
+        pts = np.vstack([self.pos[:1], np.asarray(states, float).reshape(-1, task.STATE_DIM)[:, :2]])
+        near = task.reached(pts[1:, None, :], self.subgoals[0][None], self.spec.subgoal_tolerance)
+        self.reached[0] = near.any(axis=0) | ~self.has_subgoal[0]
+        self.path_length[0] = float(task.length(np.diff(pts, axis=0)).sum())
+        self.pos[0] = pts[-1]
+        self.t[0] = len(pts) - 1
+        self.at_goal[0] = bool(task.reached(pts[-1], self.goal[0], self.spec.goal_tolerance))
+        self.success[0] = self.at_goal[0] and bool(self.reached[0].all())
 
     def step(self, actions: np.ndarray) -> StepResult:
         active = ~self.done
@@ -140,7 +96,3 @@ class GoalNav2DVec:
         self.done |= terminated | truncated
         return StepResult(self.obs(), np.where(active, r, 0.0), terminated, truncated, active)
 
-
-def _kind(env: GoalNav2DVec) -> tuple[object, ...]:
-    """What envs stepping together must share."""
-    return env.variant, env.spec, env.max_steps, env.novel

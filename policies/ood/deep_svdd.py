@@ -4,6 +4,11 @@ As in the paper: the loss is mean ||phi(x) - c||^2 plus weight decay; every laye
 and the output is unbounded (either would let phi collapse to the constant c); c is fixed to the
 mean of an initial forward pass, with near-zero components nudged away from 0. Inference runs
 in numpy, so scoring one state costs microseconds in the control loop.
+
+A component that D never varies (the tilt of a can that was always upright) is invisible to the network:
+its input weights get no gradient, and Adam's weight decay drives them to zero. Such components are
+recorded at fit time and checked directly: any departure from D's value adds ``(departure / FIXED_SCALE)^2``
+to the score, so it is OOD however small the network says it is.
 """
 
 from __future__ import annotations
@@ -14,6 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from policies.ood.base import DEFAULT_QUANTILE, calibrate
+
+FIXED_STD = 1e-9
+"""A component whose standard deviation over D is below this is one D never varies."""
+FIXED_SCALE = 1e-3
+"""A departure of this much from a fixed component's value adds 1 to the score (thresholds are ~1e-2)."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +47,8 @@ class DeepSVDD:
     center: np.ndarray
     threshold: float = np.inf
     quantile: float = DEFAULT_QUANTILE
+    fixed: np.ndarray | None = None
+    """Per component: did D never vary it (checked directly, see the module's docstring)? None: none was."""
 
     @property
     def state_dim(self) -> int:
@@ -53,7 +65,11 @@ class DeepSVDD:
 
     def score(self, states: np.ndarray) -> np.ndarray:
         diff = self.embed(states) - self.center
-        return (diff * diff).sum(axis=-1)
+        score = (diff * diff).sum(axis=-1)
+        if self.fixed is not None and self.fixed.any():
+            away = (np.asarray(states, dtype=np.float64)[..., self.fixed] - self.mean[self.fixed]) / FIXED_SCALE
+            score = score + (away * away).sum(axis=-1)
+        return score
 
     def fit_threshold(self, heldout_states: np.ndarray, quantile: float = DEFAULT_QUANTILE) -> DeepSVDD:
         self.quantile = quantile
@@ -69,6 +85,7 @@ class DeepSVDD:
             center=self.center,
             threshold=np.float64(self.threshold),
             quantile=np.float64(self.quantile),
+            **({} if self.fixed is None else {"fixed": self.fixed}),
             **arrays,
         )
 
@@ -83,6 +100,7 @@ class DeepSVDD:
                 center=z["center"],
                 threshold=float(z["threshold"]),
                 quantile=float(z["quantile"]),
+                fixed=z["fixed"] if "fixed" in z.files else None,
             )
 
 
@@ -93,7 +111,8 @@ def fit_deep_svdd(states: np.ndarray, config: SVDDConfig = SVDDConfig()) -> Deep
 
     torch.manual_seed(config.seed)
     x = np.asarray(states, dtype=np.float64)
-    mean, std = x.mean(axis=0), x.std(axis=0) + 1e-8
+    spread = x.std(axis=0)
+    mean, std = x.mean(axis=0), spread + 1e-8
     data = torch.as_tensor((x - mean) / std, dtype=torch.float32)
     dims = [x.shape[1], *config.hidden, config.rep_dim]
     layers: list[nn.Module] = []
@@ -116,4 +135,6 @@ def fit_deep_svdd(states: np.ndarray, config: SVDDConfig = SVDDConfig()) -> Deep
             loss.backward()
             opt.step()
     weights = [m.weight.detach().numpy().T.astype(np.float64).copy() for m in net if isinstance(m, nn.Linear)]
-    return DeepSVDD(weights=weights, mean=mean, std=std, center=c.numpy().astype(np.float64))
+    fixed = spread < FIXED_STD
+    center = c.numpy().astype(np.float64)
+    return DeepSVDD(weights=weights, mean=mean, std=std, center=center, fixed=fixed if fixed.any() else None)

@@ -14,11 +14,12 @@ import numpy as np
 import viser
 from sqlalchemy import select
 
-from server.console.drawing import TaskView, reached_by
+from server.console import drawing
 from server.console.viewer import ViewerThread
 from server.db.models import Participant, Prediction, Step, Trial
 from server.platform import Platform, PlatformError
 from server.scene.participant import mark_ready
+from server.scene.tasks import ConsoleView
 from study.definition import Layout, PredictionTrial
 from study.plan import PlanPosition, PlanStep, Rollout, build_plan
 
@@ -127,25 +128,34 @@ class LiveView(ViewerThread):
         key = (row["phase"], row["index"])
         runtime = self.platform.study(row["slug"])
         words = (runtime.definition.vocabulary.subgoal, runtime.definition.vocabulary.goal)
+        task = runtime.task.task
         payload = step.payload
         if isinstance(payload, Rollout):
             episode = runtime.task.episode_for(payload.seed, runtime.definition.familiarisation.min_steps)
             states = runtime.task.rollout(episode)
-            view = TaskView(self.client, states[0, :2], states[0, 2:], (), words, trail=False)
-            view.trail(states[:, :2], "rollout")
+            first = states[0]
+            drawn = drawing.view(
+                self.client, task.name, first[list(task.start)], task.goals(first), (), words, trail=False
+            )
+            if drawn is not None:
+                drawn.trail(task.positions(states), "rollout")
             self.detail.content = (
                 f"Watching familiarisation rollout (episode {episode}, {len(states) - 1} steps) in their scene."
             )
         elif isinstance(payload, PredictionTrial):
-            view = TaskView(self.client, payload.start, payload.goal, payload.subgoals, words, trail=False)
-            axis = ("x", "y").index(runtime.definition.user_axes[0])
-            command = float(dict(payload.user_command).get(runtime.definition.user_axes[0], 0.0))
-            view.show(payload.start, command=command, reached=(), imagined=None)
-            self.detail.content = (
-                f"Asked where the robot is after {payload.steps_ahead} steps (command {command:+.2f} on {'xy'[axis]})."
+            shown = drawing.view(
+                self.client, task.name, payload.start, payload.goal, payload.subgoals, words, trail=False
             )
-            self._prediction(view, offset, key)
-            return
+            name = runtime.definition.user_axes[0]
+            command = float(dict(payload.user_command).get(name, 0.0))
+            if shown is not None:
+                shown.show(payload.start, command=command, reached=(), imagined=None)
+            self.detail.content = (
+                f"Asked where the robot is after {payload.steps_ahead} steps (command {command:+.2f} on {name})."
+            )
+            if shown is not None:
+                self._prediction(shown, offset, key)
+                return
         elif isinstance(payload, Layout) and step.phase in STEERING:
             self._steering(row, step, offset, view_args=(payload, words), key=key)
             return
@@ -156,7 +166,7 @@ class LiveView(ViewerThread):
             if self._moved_on(key):
                 return
 
-    def _prediction(self, view: TaskView, offset: int, key: tuple[str, int]) -> None:
+    def _prediction(self, view: ConsoleView, offset: int, key: tuple[str, int]) -> None:
         drawn = False
         while not self.stopped.wait(POLL_S * 3):
             if not drawn:
@@ -180,11 +190,16 @@ class LiveView(ViewerThread):
         layout, words = view_args
         runtime = self.platform.study(row["slug"])
         threshold = float(runtime.task.bundle.svdd.threshold)
-        axis = ("x", "y").index(runtime.definition.user_axes[0])
-        tolerance = runtime.task.spec.subgoal_tolerance
-        view = TaskView(self.client, layout.start, layout.goal, layout.subgoals, words, trail=True)
+        axis = runtime.task.partition.axes.index(runtime.definition.user_axes[0])
+        task = runtime.task.task
+        view = drawing.view(self.client, task.name, layout.start, layout.goal, layout.subgoals, words, trail=True)
+        if view is None:
+            while not self.stopped.wait(POLL_S * 5):
+                if self._moved_on(key):
+                    return
+            return
         self.detail.content = "Countdown: the trial has not logged a step yet."
-        trial_id, last_t, path = None, 0, np.asarray([layout.start], float)
+        trial_id, last_t, path = None, 0, np.asarray([layout.start[:2]], float)
         checked = 0.0
         while not self.stopped.wait(POLL_S):
             if trial_id is None:
@@ -195,15 +210,19 @@ class LiveView(ViewerThread):
                     continue
             new = self._steps(trial_id, last_t)
             if new and last_t == 0 and len(new) > 2:  # opened mid-trial: the trail so far in one node
-                path = np.vstack([path, [r.next_state[:2] for r in new[:-1]]])
-                view = TaskView(self.client, layout.start, layout.goal, layout.subgoals, words, trail=True, path=path)
+                path = np.vstack([path, [task.positions(r.next_state) for r in new[:-1]]])
+                view = drawing.view(
+                    self.client, task.name, layout.start, layout.goal, layout.subgoals, words, trail=True, path=path
+                )
+                assert view is not None
                 new = new[-1:]
             for r in new:
-                xy = r.next_state[:2]
+                xy = task.positions(r.next_state)
                 path = np.vstack([path, [xy]])
-                imagined = r.imagined_state[:2] if r.ood and r.imagined_state else None
+                imagined = task.positions(r.imagined_state) if r.ood and r.imagined_state else None
                 command = float(r.user_action[axis]) if r.user_action else None
-                view.show(xy, command=command, reached=reached_by(path, layout.subgoals, tolerance), imagined=imagined)
+                reached = drawing.reached_by(task.name, path, layout.subgoals)
+                view.show(xy, command=command, reached=reached, imagined=imagined)
                 last_t = r.n
             if new:
                 r = new[-1]

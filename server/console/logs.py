@@ -21,8 +21,8 @@ from sqlalchemy.engine import Connection
 
 from analysis.database import Schema
 from analysis.tables import STATE
-from policies.envs import SPEC
 from policies.partition import AXES
+from policies.tasks import DEFAULT_TASK, Task, task_named
 from study.definition import StudyDefinition, StudyDefinitionError, load_study
 
 AXIS_NAMES = tuple(AXES)
@@ -62,10 +62,20 @@ class TrialLog:
             return None
 
     @property
+    def task(self) -> str:
+        """The study's task (the default one when the stored definition no longer validates)."""
+        return self.definition.task if self.definition else DEFAULT_TASK
+
+    @property
+    def task_module(self) -> Task:
+        return task_named(self.task)
+
+    @property
     def user_axis(self) -> int:
-        """The participant's axis (x by default), for the command arrow and the timeline."""
-        axes = self.definition.user_axes if self.definition else ("x",)
-        return AXIS_NAMES.index(axes[0])
+        """The participant's axis (the task's default), for the command arrow and the timeline."""
+        task = self.task_module
+        axes = self.definition.user_axes if self.definition else task.default_user_axes
+        return task.axis_names.index(axes[0])
 
     @property
     def words(self) -> tuple[str, str]:
@@ -83,7 +93,9 @@ class TrialLog:
         """For each subgoal, the index of the first step that reached it (None: never)."""
         out: list[int | None] = []
         for sg in self.subgoals:
-            near = np.flatnonzero(np.linalg.norm(self.position - np.asarray(sg), axis=1) <= SPEC.subgoal_tolerance)
+            near = np.flatnonzero(
+                np.linalg.norm(self.position - np.asarray(sg)[:2], axis=1) <= self.task_module.plane.subgoal_radius
+            )
             out.append(int(near[0]) if len(near) else None)
         return out
 
@@ -166,8 +178,8 @@ def db_trial(conn: Connection, trial_id: int) -> TrialLog | None:
         log,
         t=[r.n for r in steps],
         position=_vectors([r.next_state or r.state for r in steps], 2),
-        user=_vectors([r.user_action for r in steps], 2),
-        policy=_vectors([r.policy_action for r in steps], 2),
+        user=_vectors([r.user_action for r in steps], len(log.task_module.axes)),
+        policy=_vectors([r.policy_action for r in steps], len(log.task_module.axes)),
         ood=[bool(r.ood) for r in steps],
         score=[np.nan if r.ood_score is None else r.ood_score for r in steps],
         imagined=_vectors([r.imagined_state for r in steps], 2),
@@ -192,8 +204,9 @@ def fill(log: TrialLog, **columns: Any) -> None:
     log.t = np.asarray(columns["t"], int).reshape(-1)
     log.ood = np.asarray(columns["ood"], bool).reshape(-1)
     log.score = np.asarray(columns["score"], float).reshape(-1)
+    width = {"user": len(log.task_module.axes), "policy": len(log.task_module.axes)}
     for name in ("position", "user", "policy", "imagined"):
-        setattr(log, name, np.asarray(columns[name], float).reshape(-1, 2))
+        setattr(log, name, np.asarray(columns[name], float).reshape(-1, width.get(name, 2)))
 
 
 # -- an export ---------------------------------------------------------------------------------------
@@ -247,8 +260,8 @@ def export_trial(frames: dict[str, pd.DataFrame], study_yaml: str, trial_id: int
         log,
         t=steps["t"].to_numpy(int),
         position=position,
-        user=_pair(steps, "user_action_"),
-        policy=_pair(steps, "policy_action_"),
+        user=_pair(steps, "user_action_", log.task_module.axis_names),
+        policy=_pair(steps, "policy_action_", log.task_module.axis_names),
         ood=steps["ood"].fillna(False).to_numpy(bool),
         score=steps["ood_score"].to_numpy(float),
         imagined=_pair(steps, "imagined_", STATE[:2]),

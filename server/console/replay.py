@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import viser
 
-from server.console.drawing import TaskView, reached_by
+from server.console import drawing
 from server.console.logs import TrialLog
 from server.console.viewer import ViewerThread
 from server.scene.participant import mark_ready
@@ -78,6 +78,11 @@ class Replay(ViewerThread):
         if log is None:
             self.status.content = "**This trial is not in the log** (withdrawn, or the file was removed)."
             return
+        if drawing.renderer(log.task) is None:
+            drawing.view(client, log.task, log.start, log.goal, log.subgoals, log.words, trail=False)  # says why
+            self.status.content = f"**Trial {log.trial_id}** of participant {log.participant_id}: not drawn here."
+            self.log = None
+            return
         n = len(log.t)
         self.play = gui.add_button(PLAY, disabled=n == 0)
         self.restart = gui.add_button("Back to the start", disabled=n == 0)
@@ -128,7 +133,9 @@ class Replay(ViewerThread):
         log = self.log
         assert log is not None
         trail = log.kind != "prediction"
-        self.view = TaskView(self.client, log.start, log.goal, log.subgoals, log.words, trail=False)
+        view = drawing.view(self.client, log.task, log.start, log.goal, log.subgoals, log.words, trail=False)
+        assert view is not None  # a task without a renderer is refused in __init__
+        self.view = view
         kind = {"familiarisation": "familiarisation rollout", "teleop": "teleop trial", "practice": "practice try"}
         head = f"**Trial {log.trial_id}** of participant {log.participant_id}: {kind.get(log.kind, log.kind)}"
         if log.condition:
@@ -190,7 +197,7 @@ class Replay(ViewerThread):
         self.view.show(
             log.position[i],
             command=float(log.user[i, log.user_axis]) if np.isfinite(log.user[i, log.user_axis]) else None,
-            reached=reached_by(path, log.subgoals, 0.15),
+            reached=drawing.reached_by(log.task, path, log.subgoals),
             imagined=imagined,
         )
         other = 1 - log.user_axis

@@ -22,7 +22,8 @@ import viser
 
 from server.platform import LiveSession, Platform
 from server.scene.clock import Clocks, Job
-from server.scene.render import PREDICTION, REACHED, TaskScene, camera_moved, label_sides, plane_point, top_down
+from server.scene.render import PREDICTION, REACHED, camera_moved, label_sides, plane_point, top_down
+from server.scene.tasks import TaskRenderer, renderer_for
 from study.definition import Layout, PracticeTrial
 from study.plan import Rollout
 from study.records import StepRecord
@@ -48,14 +49,6 @@ def mark_ready(gui: viser.GuiApi) -> None:
     gui.add_html(f'<span id="{READY_MARKER}" hidden></span>')
 
 
-def describe_command(value: float) -> str:
-    if abs(value) < 1e-6:
-        return "You hold your control **still** (no left or right input)."
-    side = "right" if value > 0 else "left"
-    strength = "full" if abs(value) >= 0.99 else f"{abs(value):.0%}"
-    return f"You push your control to the **{side}** at **{strength}** strength."
-
-
 def time_left(steps_left: int, hz: float) -> str:
     """The panel's clock: whole seconds left, rounded up (it reads 0 only when the time is up)."""
     return f"Time left: **{math.ceil(max(steps_left, 0) / hz)} s**"
@@ -75,6 +68,8 @@ class ParticipantScene:
         self._slid_at = 0.0  # when the participant last moved the slider
         self.trial: TeleopTrial | None = None
         """The teleop or practice trial running now, if any (read-only for observers: tests, a live view)."""
+        self.renderer: TaskRenderer = renderer_for(live.session.definition.task)
+        """How the study's task is drawn (``server.scene.tasks``): the platform serves no task without one."""
         self._thread = threading.Thread(target=self._run, name=f"scene-{client.client_id}", daemon=True)
         self._build_gui()
 
@@ -151,8 +146,8 @@ class ParticipantScene:
         def _(_: object) -> None:
             # No public camera lock: put the framed top-down view back whenever a drag, a key or a resized
             # canvas changed it.
-            if camera_moved(self.client):
-                top_down(self.client)
+            if camera_moved(self.client, self.renderer.frame_half):
+                top_down(self.client, self.renderer.frame_half)
 
     def _controls(self, visible: bool) -> None:
         for handle in (self.slider, self.left, self.right):
@@ -183,7 +178,8 @@ class ParticipantScene:
 
     @cached_property  # read every frame of a teleop trial; a study's axes never change
     def platform_axis(self) -> int:
-        return ("x", "y").index(self.live.session.task.partition.user_axes[0])
+        partition = self.live.session.task.partition
+        return partition.axes.index(partition.user_axes[0])
 
     # -- the loop -----------------------------------------------------------------------------
     def _run(self) -> None:
@@ -223,8 +219,11 @@ class ParticipantScene:
             _, states = self.live.session.rollout()
             session = self.live.session
         self._controls(False)
-        self.status.content = f"**{progress}**\n\nWatch the robot drive to its {self.words[1]} on its own."
-        scene = TaskScene(self.client, states[0, :2], states[0, 2:], trail=rollout.show_trails, words=self.words)
+        self.status.content = f"**{progress}**\n\n{self.renderer.watch_line(self.words)}"
+        task = session.task.task
+        scene = self.renderer.scene(
+            self.client, states[0, list(task.start)], task.goals(states[0]), trail=rollout.show_trails, words=self.words
+        )
         # D was recorded at the trained pace; at the study's pace one recorded step lasts `playback_ticks` ticks.
         # The robot is drawn at the control rate, between recorded states: as fast as it moves when steered.
         hz = session.definition.control_rate_hz
@@ -236,7 +235,8 @@ class ParticipantScene:
                 return  # watched only in part: not logged, shown again on return
             at = min(at + per_frame, last)
             i = min(int(at), last - 1)
-            scene.move(states[i, :2] + (at - i) * (states[i + 1, :2] - states[i, :2]))
+            here, there = task.positions(states[i]), task.positions(states[i + 1])
+            scene.move(here + (at - i) * (there - here))
         if self._sleep(0.6):
             with self.live.lock:
                 self.live.session.finish_rollout()
@@ -246,12 +246,12 @@ class ParticipantScene:
             prompt = self.live.session.prediction()
         trial = prompt.trial
         self._controls(False)
-        scene = TaskScene(self.client, trial.start, trial.goal, trial.subgoals, trail=False, words=self.words)
+        scene = self.renderer.scene(self.client, trial.start, trial.goal, trial.subgoals, trail=False, words=self.words)
         value = float(prompt.command[self.platform_axis])
         scene.move(trial.start, command=value)
         seconds = trial.steps_ahead / self.live.session.definition.control_rate_hz
         self.status.content = (
-            f"**{progress}** — {prompt.label}\n\n{describe_command(value)}\n\n"
+            f"**{progress}** — {prompt.label}\n\n{self.renderer.describe_command(value)}\n\n"
             f"**Click where you think the robot will be after {seconds:.1f} s** ({trial.steps_ahead} steps)."
         )
         with self.live.lock:
@@ -320,7 +320,7 @@ class ParticipantScene:
         subgoal, goal = self.words
         # A resumed trial is drawn where it stopped, with its trail and the subgoals reached so far.
         reached = trial.env.reached[0][trial.env.has_subgoal[0]].tolist()
-        scene = TaskScene(
+        scene = self.renderer.scene(
             self.client,
             layout.start,
             layout.goal,
@@ -334,11 +334,7 @@ class ParticipantScene:
             return
         resumed = trial.t > 0
         hz = float(definition.control_rate_hz)
-        task_line = (
-            f"Reach the blue **{subgoal}** first, then the orange **{goal}**."
-            if layout.subgoals
-            else f"Reach the orange **{goal}**."
-        )
+        task_line = self.renderer.task_line(self.words, bool(layout.subgoals))
         if practice:
             task_line = f"**Practice — this try does not count.** {task_line}"
         self._echoed = 0.0  # a new trial shows its starting command on the slider, whatever set the last one
@@ -352,8 +348,7 @@ class ParticipantScene:
                 return
         self._controls(True)
         self.status.content = (
-            f"**{progress}**{' (resumed)' if resumed else ''}\n\n{task_line}\n\nSteer left and right with the "
-            "slider, the hold buttons, or the **J** / **L** keys. The robot moves up and down by itself."
+            f"**{progress}**{' (resumed)' if resumed else ''}\n\n{task_line}\n\n{self.renderer.steering_line()}"
         )
         sink = self.platform.store.steps
         finished = threading.Event()

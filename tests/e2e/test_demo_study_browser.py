@@ -107,7 +107,10 @@ def _answer_questionnaire(page) -> None:  # type: ignore[no-untyped-def]
             radios.nth(radios.count() // 2).check()
         else:
             item.locator("textarea").fill("The robots differed when I steered far out.")
+    answered = form.element_handle()
     form.locator("button[type=submit]").click()
+    # The page renders the next step in place: wait until this form is gone, or the next call would answer it again.
+    page.wait_for_function("form => !form.isConnected", arg=answered, timeout=60_000)
 
 
 def test_the_demo_study_walked_whole_at_full_length(server: LiveServer, context, shots: Shots, db: Session) -> None:  # type: ignore[no-untyped-def]

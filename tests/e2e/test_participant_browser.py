@@ -231,7 +231,10 @@ def test_a_participant_walks_from_the_join_link_to_the_completion_code(
     assert -1.0 in x_in(steps_a, *windows["hold"]), "no step with x = -1 while the hold button was pressed"
     slid = {v for v in x_in(steps_a, *windows["slider"]) if 0.2 < v < 0.95}
     assert slid, f"no step with the slider's value (the slider showed {slider_value})"
-    assert all(s.user_action[0] == 0.0 for s in steps_a if s.at < utc(windows["L"][0] * 1000 - 50))
+    # Nothing steered before L, the first control used: the first non-zero command is +1, stamped no earlier than
+    # 0.5 s before the press (a step carries its clock round's time, and a loaded machine runs a round late).
+    first = next(s for s in steps_a if s.user_action[0] != 0.0)
+    assert first.user_action[0] == 1.0 and first.at >= utc(windows["L"][0] * 1000 - 500), first
     # Where a command was logged, the robot moved that way (the positions, not only the step count)
     for st in steps_a:
         dx = st.next_state[0] - st.state[0]

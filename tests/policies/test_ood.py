@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -53,3 +54,26 @@ def test_deep_svdd_is_bias_free_with_a_fixed_nonzero_centre_and_flags_far_states
     again = DeepSVDD.load(tmp_path / "svdd.npz")
     np.testing.assert_allclose(again.score(history.states), det.score(history.states))
     assert again.threshold == det.threshold and again.quantile == 0.95
+
+
+def test_a_component_d_never_varies_is_checked_directly(tmp_path: Path) -> None:
+    # An upright-only D: the tilt (column 2) is always 0, so the network's weights on it decay to zero and
+    # would score a tilted can as familiar.
+    rng = np.random.default_rng(0)
+    states = np.column_stack([rng.uniform(0.4, 0.65, 2000), rng.uniform(-0.35, 0.35, 2000), np.zeros(2000)])
+    det = fit_deep_svdd(states[:1600], SVDDConfig(seed=0)).fit_threshold(states[1600:], 0.99)
+    assert det.fixed is not None and det.fixed.tolist() == [False, False, True]
+    assert np.abs(det.weights[0][2]).max() < 1e-4  # decayed: no gradient ever reached them
+    tilted = states[1600:1700].copy()
+    tilted[:, 2] = rng.uniform(0.05, 1.0, 100)
+    assert is_ood(det, tilted).all()
+    # Decayed all the way (as on the shipped upright-only D, 2e-37), the network alone misses every one:
+    zeroed = [det.weights[0].copy(), *det.weights[1:]]
+    zeroed[0][2] = 0.0
+    assert is_ood(dataclasses.replace(det, weights=zeroed, fixed=None), tilted).mean() < 0.05
+    assert is_ood(dataclasses.replace(det, weights=zeroed), tilted).all()
+    assert not is_ood(det, states[1600:]).mean() > 0.011  # D's own states as before: only the calibrated 1%
+    det.save(tmp_path / "svdd.npz")
+    again = DeepSVDD.load(tmp_path / "svdd.npz")
+    assert again.fixed is not None and again.fixed.tolist() == [False, False, True]
+    np.testing.assert_allclose(again.score(tilted), det.score(tilted))
