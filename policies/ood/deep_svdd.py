@@ -66,7 +66,7 @@ class DeepSVDD:
     def score(self, states: np.ndarray) -> np.ndarray:
         diff = self.embed(states) - self.center
         score = (diff * diff).sum(axis=-1)
-        if self.fixed is not None and self.fixed.any():
+        if self.fixed is not None:  # None unless D left some component fixed (see fit_deep_svdd)
             away = (np.asarray(states, dtype=np.float64)[..., self.fixed] - self.mean[self.fixed]) / FIXED_SCALE
             score = score + (away * away).sum(axis=-1)
         return score
