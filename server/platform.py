@@ -135,14 +135,20 @@ class Platform:
         with self.sessions() as s:
             row = crud.get_study_by_slug(session=s, slug=definition.slug)
             if row is None:
-                row = crud.create_study(
-                    session=s,
-                    slug=definition.slug,
-                    title=definition.title,
-                    definition_yaml=definition.to_yaml(),
-                    sha256=definition.sha256,
-                )
-            elif row.definition_sha256 != definition.sha256:
+                try:
+                    row = crud.create_study(
+                        session=s,
+                        slug=definition.slug,
+                        title=definition.title,
+                        definition_yaml=definition.to_yaml(),
+                        sha256=definition.sha256,
+                    )
+                except crud.StudyExistsError:
+                    # Another instance, starting at the same moment, stored it first: compare with theirs.
+                    row = crud.get_study_by_slug(session=s, slug=definition.slug)
+                    if row is None:
+                        raise
+            if row.definition_sha256 != definition.sha256:
                 raise PlatformError(
                     f"study {definition.slug!r} already exists with another definition; use a new slug", 409
                 )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -75,6 +76,35 @@ def test_instances_starting_at_once_migrate_once(db_url: str) -> None:
     assert not failures, failures
     assert current_revision(db_url) == head_revision()
     assert _diffs(db_url, Base.metadata) == []
+
+
+def test_an_sqlite_upgrade_commits_once_so_no_other_process_sees_a_revision_in_between(tmp_path: Path) -> None:
+    """Alembic commits after each migration on SQLite; a process starting in between used to re-run one."""
+    path = tmp_path / "ioda.sqlite3"
+    url = f"sqlite:///{path}"
+    make_engine(url).dispose()  # the file exists, in WAL mode, so a reader sees each commit as it lands
+    seen: set[str | None] = set()
+    done = threading.Event()
+
+    def watch() -> None:
+        probe = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+        try:
+            while not done.is_set():
+                try:
+                    seen.add(probe.execute("SELECT version_num FROM alembic_version").fetchone()[0])
+                except (sqlite3.OperationalError, TypeError):
+                    seen.add(None)  # no table yet, or no row yet
+        finally:
+            probe.close()
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        upgrade(url)
+    finally:
+        done.set()
+        watcher.join(timeout=30)
+    assert seen <= {None, head_revision()}, f"revisions committed on the way: {sorted(map(str, seen))}"
 
 
 def test_upgrade_in_threads_is_serialised(db_url: str) -> None:

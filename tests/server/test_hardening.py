@@ -18,11 +18,15 @@ from contextlib import closing
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import func, select
+from sqlalchemy import Engine, func, select
 from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session
 from websockets.sync.client import connect
 
+from server.db import crud
 from server.db.models import Answer, Participant, Prediction, Study
+from server.db.writer import RecordWriter
+from server.platform import Platform, PlatformError
 from server.scene.raw_client import RawViserClient
 from study.headless import skip_to
 from tests.server.conftest import ADMIN_TOKEN, DEMO_STUDY, postgres_base_url
@@ -258,3 +262,36 @@ def test_during_a_database_outage_new_arrivals_get_the_paused_page_and_readiness
         time.sleep(1.2)
         assert httpx.get(f"{server.url}/healthz", timeout=30).status_code == 200
         assert httpx.get(f"{server.url}/join/{SLUG}", headers=page, timeout=30).status_code == 303
+
+
+# -- instances starting at once ---------------------------------------------------------------------
+
+
+def test_two_instances_installing_one_study_at_the_same_moment_both_start(
+    engine: Engine, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The other instance stores the study between this one's look-up and its insert (seen in CI on PostgreSQL)."""
+    source = DEMO_STUDY.read_text()
+    writer = RecordWriter(engine)
+    first, second = Platform(engine, writer), Platform(engine, writer)
+    look_up = crud.get_study_by_slug
+    calls = 0
+
+    def late_look_up(*, session: Session, slug: str) -> Study | None:
+        nonlocal calls
+        calls += 1
+        if calls == 1:
+            second.install_study(source)  # lands in between: the first still sees no study
+            return None
+        return look_up(session=session, slug=slug)
+
+    try:
+        monkeypatch.setattr(crud, "get_study_by_slug", late_look_up)
+        runtime = first.install_study(source)
+        monkeypatch.setattr(crud, "get_study_by_slug", look_up)
+        assert runtime.id == second.install_study(source).id
+        with pytest.raises(PlatformError) as info:
+            first.install_study(source.replace("title:", "title: Another", 1))
+        assert info.value.status == 409
+    finally:
+        writer.close()

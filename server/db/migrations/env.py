@@ -48,9 +48,15 @@ def run_migrations_offline() -> None:
 
 def _run(connection: Connection) -> None:
     is_sqlite = connection.dialect.name == "sqlite"
-    if is_sqlite:
-        # Take the write lock up front, so a second process waits instead of failing on a stale snapshot.
+    if is_sqlite and not connection.in_transaction():
+        # Alembic commits after each migration on SQLite (it assumes DDL outside transactions), which lets another
+        # process in between two of them, on a plan made before. One outer BEGIN IMMEDIATE holds the write lock
+        # for the whole upgrade (SQLite's DDL is transactional), so a second process waits and then finds head.
         connection.execution_options(**{SQLITE_BEGIN_OPTION: "IMMEDIATE"})
+        with connection.begin():
+            _configure(connection=connection, render_as_batch=True)
+            context.run_migrations()
+        return
     _configure(connection=connection, render_as_batch=is_sqlite)
     with context.begin_transaction():
         if connection.dialect.name == "postgresql":
