@@ -10,7 +10,8 @@ axis, fingers forward, so the spout (behind the end effector, towards the base) 
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -140,3 +141,123 @@ class Arm:
             q = np.clip(q, self.lower, self.upper)  # pybullet's limits are soft: the drawn arm keeps the real ones
             position, quaternion = self._set(q)
         return ArmPose(q[:ARM_JOINTS].copy(), position, quaternion, target)
+
+
+GRID_STEP = 0.025
+"""Metres between the pose table's points on the table area (x and y)."""
+TILT_GRID = 0.1
+"""Radians between its tilts."""
+MAX_TABLE_ERROR = 1e-3
+"""Metres: a grid pose whose forward kinematics lands farther from its target is solved again from upright."""
+BRANCH_GAP = 0.5
+"""Radians: grid neighbours whose joints differ more than this in one joint are on different branches."""
+"""Metres: a grid pose whose forward kinematics lands farther from its target is solved again from upright."""
+
+
+class PoseTable:
+    """The arm's joints on a grid of (x, y, tilt) over the reachable table area, interpolated between grid points.
+
+    A drawn frame needs the joints of one state; pybullet's IK costs about 1.2 ms a pose even when seeded, which at
+    50 participants and 20 Hz is more than a core. The table is solved once (row by row, each pose seeded by its
+    neighbour, so the joints vary smoothly and interpolate well) and answers in microseconds; forward kinematics of
+    an interpolated answer stays within millimetres of the target (``tests/policies/test_kinematics.py``).
+    """
+
+    def __init__(self, spec: WateringSpec = SPEC, arm: Arm | None = None) -> None:
+        own = arm is None
+        arm = arm or Arm(spec)
+        self.spec = spec
+        self.xs, self.ys, self.tilts = self.grid(spec)
+        self.joints = np.zeros((len(self.xs), len(self.ys), len(self.tilts), ARM_JOINTS))
+        try:
+            for i, x in enumerate(self.xs):
+                for j, y in enumerate(self.ys):
+                    # Upright from the rest pose at every point (one branch of solutions across the table), then
+                    # each tilt from the one before, as `Arm.pose` approaches a tilt; a miss is solved cold.
+                    seed: np.ndarray | None = None
+                    for k, theta in enumerate(self.tilts):
+                        pose = arm.pose(np.array([x, y]), float(theta), seed=seed)
+                        if pose.error > MAX_TABLE_ERROR:
+                            pose = arm.pose(np.array([x, y]), float(theta))
+                        self.joints[i, j, k] = seed = pose.joints
+        finally:
+            if own:
+                arm.close()
+
+    @staticmethod
+    def grid(spec: WateringSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The grid's x, y and tilt values."""
+
+        def axis(lo: float, hi: float, step: float) -> np.ndarray:
+            return np.linspace(lo, hi, round((hi - lo) / step) + 1)
+
+        return (
+            axis(spec.low[0], spec.high[0], GRID_STEP),
+            axis(spec.low[1], spec.high[1], GRID_STEP),
+            axis(0.0, spec.max_tilt, TILT_GRID),
+        )
+
+    def __call__(self, xy: Sequence[float], theta: float) -> np.ndarray:
+        """The 7 joint angles for the end effector at ``xy`` (clipped to the table area) tilted ``theta``.
+
+        Trilinear between the 8 grid poses around it, leaving out those on another branch of solutions than the
+        nearest one (past 0.9 rad the IK's answers switch branches between neighbours): a blend of two branches is
+        no pose at all, while the nearest branch's poses are off by at most a grid cell.
+        """
+        # The grid is uniform: the cell is arithmetic (a frame's lookup is on the 20 Hz path of every participant).
+        cells = []
+        for axis, v in ((self.xs, float(xy[0])), (self.ys, float(xy[1])), (self.tilts, float(theta))):
+            lo, n = float(axis[0]), len(axis)
+            step = (float(axis[-1]) - lo) / (n - 1)
+            f = min(max((v - lo) / step, 0.0), n - 1.0)
+            i = min(int(f), n - 2)
+            cells.append((i, f - i))
+        (i, fx), (j, fy), (k, ft) = cells
+        corners = self.joints[i : i + 2, j : j + 2, k : k + 2].reshape(8, ARM_JOINTS)
+        gx, gy, gt = 1.0 - fx, 1.0 - fy, 1.0 - ft
+        weights = np.array([a * b * c for a in (gx, fx) for b in (gy, fy) for c in (gt, ft)])
+        nearest = corners[int(weights.argmax())]
+        weights[np.abs(corners - nearest).max(axis=1) > BRANCH_GAP] = 0.0
+        return (weights @ corners) / weights.sum()  # type: ignore[no-any-return]
+
+    def save(self, path: Path) -> None:
+        np.savez_compressed(path, xs=self.xs, ys=self.ys, tilts=self.tilts, joints=self.joints)
+
+    @classmethod
+    def load(cls, path: Path, spec: WateringSpec = SPEC) -> PoseTable | None:
+        """The table saved at ``path``, or None when it is missing or solved for another grid."""
+        if not path.exists():
+            return None
+        table = cls.__new__(cls)
+        with np.load(path) as saved:
+            table.xs, table.ys, table.tilts, table.joints = (saved[k] for k in ("xs", "ys", "tilts", "joints"))
+        table.spec = spec
+        fresh = cls.grid(spec)
+        saved_grid = (table.xs, table.ys, table.tilts)
+        if any(a.shape != b.shape or not np.allclose(a, b) for a, b in zip(fresh, saved_grid, strict=True)):
+            return None
+        return table
+
+
+SHIPPED_TABLE = Path(__file__).resolve().parent / "artefacts" / "plant-watering" / "arm_poses.npz"
+"""The default table area's poses, solved by ``python -m policies.kinematics`` (a test solves it again and compares)."""
+_TABLES: dict[WateringSpec, PoseTable] = {}
+_TABLES_LOCK = threading.Lock()
+
+
+def pose_table(spec: WateringSpec = SPEC) -> PoseTable:
+    """The process's pose table of the task's table area: the shipped one, else solved on first use (about 10 s).
+
+    The geometry only (table area, tilt range) matters, so every pace of the task shares one table.
+    """
+    key = replace(SPEC, table_low=spec.table_low, table_high=spec.table_high, max_tilt=spec.max_tilt)
+    with _TABLES_LOCK:
+        if key not in _TABLES:
+            _TABLES[key] = (PoseTable.load(SHIPPED_TABLE, key) if key == SPEC else None) or PoseTable(key)
+        return _TABLES[key]
+
+
+if __name__ == "__main__":
+    SHIPPED_TABLE.parent.mkdir(parents=True, exist_ok=True)
+    PoseTable().save(SHIPPED_TABLE)
+    print(SHIPPED_TABLE)

@@ -28,6 +28,15 @@ from server.scene.raw_client import RawViserClient
 from server.stack import ioda_serve, nginx_path, nginx_proxy
 
 LOAD_STUDY = Path(__file__).resolve().parents[1] / "frontend_assets" / "studies" / "load-test.yaml"
+LOAD_STUDIES = {"demo": LOAD_STUDY, "watering": LOAD_STUDY.parent / "load-test-watering.yaml"}
+"""``--study``: the task whose scene the benchmark's participants are served (the 2-D robot, or the arm)."""
+
+
+def load_study(study: str) -> tuple[Path, str]:
+    """The load study ``study`` names (:data:`LOAD_STUDIES`) and its slug."""
+    path = LOAD_STUDIES[study]
+    slugs = [line.split(":", 1)[1].strip() for line in path.read_text().splitlines() if line.startswith("slug:")]
+    return path, slugs[0]
 
 
 COMMAND_CHANGES_HZ = 5.0
@@ -192,11 +201,17 @@ def _wait_in_teleop(database_url: str, tokens: list[str], timeout: float = 120.0
 
 
 def run_level(
-    base: str, database_url: str, participants: int, seconds: float, watchers: int = 0, admin_token: str = ""
+    base: str,
+    database_url: str,
+    participants: int,
+    seconds: float,
+    watchers: int = 0,
+    admin_token: str = "",
+    slug: str = "load-test",
 ) -> list[dict[str, float]]:
     """One level: a window of ``seconds`` with no one watching, and with ``watchers`` > 0 a second one, in the same
     process with the same participants, while that many console viewers each watch one of them live."""
-    people = [HeadlessParticipant.join(base, "load-test") for _ in range(participants)]
+    people = [HeadlessParticipant.join(base, slug) for _ in range(participants)]
     tokens = [p.token for p in people]
     stop = threading.Event()
     threads = [threading.Thread(target=p.run, args=(stop,), daemon=True) for p in people]
@@ -220,9 +235,15 @@ def run_level(
 
 
 def bench_platform(
-    levels: list[int], seconds: float, database_url: str | None = None, instances: int = 1, watchers: int = 0
+    levels: list[int],
+    seconds: float,
+    database_url: str | None = None,
+    instances: int = 1,
+    watchers: int = 0,
+    study: str = "demo",
 ) -> list[dict[str, float]]:
-    """Fresh server processes (and, by default, a fresh SQLite file) per level of concurrency.
+    """Fresh server processes (and, by default, a fresh SQLite file) per level of concurrency; ``study`` names the
+    load study of :data:`LOAD_STUDIES`.
 
     With ``instances`` > 1 the platform runs as the compose stack does: that many ``ioda serve`` processes
     on one database, behind nginx, sticky on the participant's token.
@@ -230,13 +251,14 @@ def bench_platform(
     nginx = nginx_path()
     if instances > 1 and nginx is None:
         raise PlatformBenchError("several instances run behind nginx, which is not installed (apt-get install nginx)")
+    load, slug = load_study(study)
     results = []
     for n in levels:
         with tempfile.TemporaryDirectory() as tmp, ExitStack() as running:
             url = database_url or f"sqlite:///{tmp}/bench.sqlite3"
             token = secrets.token_urlsafe(24)
             servers = [
-                running.enter_context(ioda_serve(url, [LOAD_STUDY], Path(tmp), f"app{i}", token, log_level="warning"))
+                running.enter_context(ioda_serve(url, [load], Path(tmp), f"app{i}", token, log_level="warning"))
                 for i in range(instances)
             ]
             for server in servers:
@@ -245,7 +267,8 @@ def bench_platform(
             if instances > 1:
                 assert nginx is not None
                 base = running.enter_context(nginx_proxy([s.url.removeprefix("http://") for s in servers], nginx))
-            results += [{**r, "instances": instances} for r in run_level(base, url, n, seconds, watchers, token)]
+            measured = run_level(base, url, n, seconds, watchers, token, slug)
+            results += [{**r, "instances": instances, "study": study} for r in measured]
     return results
 
 

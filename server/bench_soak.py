@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from server.bench_platform import LOAD_STUDY, HeadlessParticipant, timed_intervals
+from server.bench_platform import HeadlessParticipant, load_study, timed_intervals
 from server.stack import ioda_serve
 
 SAMPLE_EVERY_S = 10.0
@@ -30,12 +30,13 @@ def _rss_mib(pid: int) -> float:
     return float("nan")
 
 
-def soak(participants: int, minutes: float, database_url: str | None = None) -> dict[str, Any]:
+def soak(participants: int, minutes: float, database_url: str | None = None, study: str = "demo") -> dict[str, Any]:
     """Run the soak; the figures of every minute, RSS at its start, middle and end, and the growth after minute 1."""
+    load, slug = load_study(study)
     with tempfile.TemporaryDirectory() as tmp:
         url = database_url or f"sqlite:///{tmp}/soak.sqlite3"
         token = secrets.token_urlsafe(24)
-        with ioda_serve(url, [LOAD_STUDY], Path(tmp), "soak", token, log_level="warning") as server:
+        with ioda_serve(url, [load], Path(tmp), "soak", token, log_level="warning") as server:
             server.wait_ready()
             stop = threading.Event()
             tokens: list[str] = []
@@ -44,7 +45,7 @@ def soak(participants: int, minutes: float, database_url: str | None = None) -> 
 
             def seat() -> None:  # one place in the study, taken by one participant after another
                 while not stop.is_set():
-                    person = HeadlessParticipant.join(server.url, "load-test")
+                    person = HeadlessParticipant.join(server.url, slug)
                     with lock:
                         tokens.append(person.token)
                     person.run(stop)

@@ -178,7 +178,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
     limit_arenas()  # before any serving thread allocates (see server/memory.py)
     from server.app import create_app
     from server.db.engine import make_engine
-    from server.headless import DEMO_STUDY, study_source
+    from server.headless import SERVED_BY_DEFAULT, study_source
     from server.scene.tasks import renderer_for
     from server.serving import serve
     from server.settings import Settings
@@ -186,7 +186,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
 
     settings = Settings(dev=True) if args.dev else Settings()
     try:
-        sources = [study_source(s) for s in (args.study or [str(DEMO_STUDY)])]
+        sources = [study_source(s) for s in (args.study or [str(p) for p in SERVED_BY_DEFAULT])]
     except FileNotFoundError as exc:
         raise CliError(str(exc)) from exc
     definitions = [load_study(src) for src in sources]  # validate before anything starts
@@ -279,6 +279,20 @@ def cmd_feasibility(args: argparse.Namespace) -> None:
         print(f"{model:<{width}}" + "".join(f"{cell:>22}" for cell in cells))
 
 
+def cmd_bench_frame(args: argparse.Namespace) -> None:
+    from server.bench_frame import bench_frame
+
+    result = bench_frame(args.frames)
+    if args.json:
+        _emit(result, True)
+        return
+    for task, figures in result.items():
+        print(
+            f"{task:>16}: {figures['us_per_frame']:.0f} us and {figures['messages_per_frame']:.1f} scene messages "
+            f"a frame ({figures['ratio_to_goal_nav_2d']:.1f}x the 2-D robot's)"
+        )
+
+
 def cmd_bench_platform(args: argparse.Namespace) -> None:
     from server.bench_platform import PlatformBenchError, bench_platform
 
@@ -287,7 +301,7 @@ def cmd_bench_platform(args: argparse.Namespace) -> None:
         _soak(levels, args)
         return
     try:
-        results = bench_platform(levels, args.seconds, args.db, args.instances, args.watchers)
+        results = bench_platform(levels, args.seconds, args.db, args.instances, args.watchers, args.study)
     except PlatformBenchError as exc:
         raise CliError(str(exc)) from exc
     holding = [r["participants"] for r in results if r["interval_ms_p99"] <= args.p99_limit_ms]
@@ -328,7 +342,7 @@ def _soak(levels: list[int], args: argparse.Namespace) -> None:
 
     if len(levels) != 1 or args.instances != 1:
         raise CliError("--soak-minutes runs one level (--participants N) on one instance")
-    result = soak(levels[0], args.soak_minutes, args.db)
+    result = soak(levels[0], args.soak_minutes, args.db, args.study)
     if args.json:
         _emit(result, True)
         return
@@ -527,7 +541,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy-seeds", help="training seeds, comma-separated (default: every shipped one)")
 
     p = add("serve", cmd_serve, "Run the study platform: FastAPI and the viser scene, one public origin.")
-    p.add_argument("--study", action="append", help="a study YAML file (repeatable); default: the demo study")
+    p.add_argument(
+        "--study", action="append", help="a study YAML file (repeatable); default: the demo and the watering studies"
+    )
     p.add_argument("--dev", action="store_true", help="development mode: generate and print an admin token")
     p.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"))
 
@@ -545,10 +561,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--participants", type=_positive, default=4, help="scripted participants per user model")
     p.add_argument("--seed", type=int, default=0)
 
+    p = add("bench-frame", cmd_bench_frame, "What one participant's frame costs the server, per task.")
+    p.add_argument("--frames", type=_positive, default=2000, help="frames of one trial drawn per task and round")
+
     p = add("bench-platform", cmd_bench_platform, "Concurrent headless participants in teleop through the server.")
     p.add_argument("--participants", default="10,25,50", help="comma-separated concurrency levels")
     p.add_argument("--seconds", type=float, default=20.0, help="teleop time measured per level")
     p.add_argument("--p99-limit-ms", type=float, default=60.0)
+    p.add_argument(
+        "--study",
+        choices=("demo", "watering"),
+        default="demo",
+        help="whose scene the participants are served: the demo's 2-D robot, or the watering study's arm",
+    )
     p.add_argument("--db", help="SQLAlchemy URL to use instead of a fresh SQLite file per level")
     p.add_argument(
         "--instances", type=_positive, default=1, help="app processes on the one database, behind nginx (as in compose)"

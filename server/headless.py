@@ -18,6 +18,9 @@ from server.platform import Platform
 from study.headless import ScriptedParticipantConfig, run_participant
 
 DEMO_STUDY = Path(__file__).resolve().parents[1] / "frontend_assets" / "studies" / "demo.yaml"
+WATERING_STUDY = DEMO_STUDY.parent / "watering.yaml"
+SERVED_BY_DEFAULT = (DEMO_STUDY, WATERING_STUDY)
+"""What ``ioda serve`` (and ``scripts/run.sh``) serves without ``--study``: the two planned studies."""
 
 
 @dataclass(frozen=True)

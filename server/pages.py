@@ -15,6 +15,7 @@ from pathlib import Path
 from string import Template
 from typing import Any
 
+from server.scene.tasks.base import SCENE_LINES
 from study.definition import TLX_MAX, TLX_MIN, TLX_STEP, LikertItem, Question, TlxSubscale, Vocabulary
 from study.plan import ConsentPage, InstructionPage, PlanStep
 
@@ -26,13 +27,6 @@ PAUSED_PAGE = PAGES / "paused.html"
 """The "paused for a moment" page: nginx's while no instance answers, the app's while its database does not."""
 STATIC = ASSETS / "static"
 SCENE_PHASES = frozenset({"familiarisation", "prediction", "practice", "teleop"})
-SCENE_LINES = {
-    "familiarisation": "Watch the robot drive to its {goal} on its own. You do not need to do anything.",
-    "prediction": "Click in the scene where you think the robot will be. The panel tells you how you steer.",
-    "practice": "A practice try: steer with the slider, the hold buttons or the J and L keys. It does not count.",
-    "teleop": "Steer with the slider, the hold buttons or the J and L keys. The robot does the rest.",
-}
-
 DEFAULT_WORDS = Vocabulary()
 _HEADING = re.compile(r"^(#{1,6})\s+(.*?)\s*#*\s*$")
 _BULLET = re.compile(r"^\s{0,3}[-*+]\s+(.*)$")
@@ -105,15 +99,21 @@ def _question(q: Question) -> dict[str, Any]:
 
 
 def page_content(
-    step: PlanStep, questions: Sequence[Question] = (), vocabulary: Vocabulary = DEFAULT_WORDS
+    step: PlanStep,
+    questions: Sequence[Question] = (),
+    vocabulary: Vocabulary = DEFAULT_WORDS,
+    scene_lines: Mapping[str, str] = SCENE_LINES,
 ) -> dict[str, Any]:
-    """The texts and questions of a step, as the API returns them; blind labels only, never a condition."""
+    """The texts and questions of a step, as the API returns them; blind labels only, never a condition.
+
+    ``scene_lines``: the line above the scene in each scene phase, the study's task's (its renderer's).
+    """
     payload = step.payload
     if isinstance(payload, ConsentPage | InstructionPage):
         heading = "Information and consent" if step.phase == "consent" else "Instructions"
         return {"heading": heading, "markdown": payload.text, "html": render_markdown(payload.text)}
     if step.phase in SCENE_PHASES:
-        line = SCENE_LINES[step.phase].format(goal=vocabulary.goal, subgoal=vocabulary.subgoal)
+        line = scene_lines[step.phase].format(goal=vocabulary.goal, subgoal=vocabulary.subgoal)
         return {"heading": step.progress, "instruction": line}
     if step.phase in ("questionnaire", "final_questionnaire"):
         final = step.phase == "final_questionnaire"

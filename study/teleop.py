@@ -28,6 +28,10 @@ class TrialView:
 
     position: tuple[float, float]
     subgoals_reached: tuple[bool, ...]
+    fill: tuple[float, ...]
+    """How far along each subgoal is (0-1): a pot's water against its target; 0 or 1 where it is reached or not."""
+    state: tuple[float, ...]
+    """The task's whole state (the renderer draws what it needs of it: the can's tilt, say)."""
     t: int
     done: bool
     outcome: Outcome | None
@@ -135,16 +139,23 @@ class TeleopTrial:
             next_state=self.obs[0].astype(float).tolist(),
             at=at,
         )
+        return record, self.view(before)
+
+    def view(self, before: np.ndarray | None = None) -> TrialView:
+        """What a renderer shows now; ``before``: the subgoals reached before the last step (for what is new)."""
         reached = self.env.reached[0]
-        view = TrialView(
+        has = self.env.has_subgoal[0]
+        newly = () if before is None else tuple(int(i) for i in np.flatnonzero(reached & ~before))
+        return TrialView(
             position=(float(self.env.pos[0, 0]), float(self.env.pos[0, 1])),
-            subgoals_reached=tuple(bool(r) for r in reached[self.env.has_subgoal[0]]),
+            subgoals_reached=tuple(bool(r) for r in reached[has]),
+            fill=tuple(float(f) for f in self.env.fill()[0][has]),
+            state=tuple(float(v) for v in self.env.state()[0]),
             t=self.t,
             done=self.done,
             outcome=self.outcome,
-            newly_reached=tuple(int(i) for i in np.flatnonzero(reached & ~before)),
+            newly_reached=newly,
         )
-        return record, view
 
 
 def tick_all(

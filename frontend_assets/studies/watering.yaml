@@ -2,8 +2,8 @@
 # and the participant tilts the can to water the flower pots on the way. The policy drives the arm (x and y); the
 # participant owns the tilt. Coordinates are metres on the table from the arm's base: the arm's hand moves within
 # x 0.40-0.65, y -0.35-0.35; the spout, where the water falls, is 0.12 m nearer the base (x 0.28-0.53).
-# Headless for now: `ioda simulate-study --study watering` and `ioda analyze`; the browser scene is the next issue,
-# so `ioda serve` refuses this study, saying so.
+# `scripts/run.sh` serves it beside the demo study (http://127.0.0.1:8000/join/watering-demo); `ioda simulate-study
+# --study watering` runs it headless and `ioda analyze --study watering` analyses it.
 slug: watering-demo
 title: Watering plants with a robot arm
 description: >-
@@ -16,10 +16,11 @@ policy_variant: spill-stop
 user_axes: [tilt]
 control_rate_hz: 20
 
-# 0.15 m/s at full command (the policies were trained at 0.25 m/s): a pace to follow; the tilt and the flow slow
-# down alike, so every pot still needs as long a pour, in more ticks.
+# 0.1 m/s at full command (the policies were trained at 0.25 m/s): the tilt and the flow slow down alike, so a pot
+# needs as long a pour as at the trained pace, in 2.5 times the ticks. At this pace a person who reacts in 300 ms
+# and tilts with the keys waters every pot while the arm carries the can on (`ioda feasibility --study watering`).
 pace:
-  robot_speed: 0.15
+  robot_speed: 0.1
 
 vocabulary:
   subgoal: flower pot
@@ -41,15 +42,15 @@ predictions:
   - {start: [0.45, 0.0, 0.9], goal: [0.6, 0.3], user_command: {tilt: -1.0}, steps_ahead: 30, show_outcome: false}
 
 # Two flower pots on the spout's way from the start to the resting spot; a pot is [x, y] (it needs the task's
-# 0.2 L) or [x, y, litres].
+# 0.2 L) or [x, y, litres]. These need 0.1-0.12 L: about a second of pouring as the spout passes over.
 teleop:
   time_limit_s: 30
   countdown_s: 3
-  practice: {start: [0.55, -0.25], subgoals: [[0.43, 0.0]], goal: [0.55, 0.25], time_limit_s: 15}
+  practice: {start: [0.55, -0.25], subgoals: [[0.43, 0.0, 0.1]], goal: [0.55, 0.25], time_limit_s: 15}
   trials:
-    - {start: [0.5, -0.3], subgoals: [[0.38, -0.08], [0.38, 0.14]], goal: [0.5, 0.3]}
-    - {start: [0.6, 0.3], subgoals: [[0.47, 0.1], [0.45, -0.12]], goal: [0.55, -0.3]}
-    - {start: [0.45, -0.28], subgoals: [[0.35, -0.06], [0.39, 0.16, 0.25]], goal: [0.55, 0.3]}
+    - {start: [0.5, -0.3], subgoals: [[0.38, -0.08, 0.1], [0.38, 0.14, 0.1]], goal: [0.5, 0.3]}
+    - {start: [0.6, 0.3], subgoals: [[0.47, 0.1, 0.1], [0.45, -0.12, 0.1]], goal: [0.55, -0.3]}
+    - {start: [0.45, -0.28], subgoals: [[0.35, -0.06, 0.1], [0.39, 0.16, 0.12]], goal: [0.55, 0.3]}
 
 questionnaires:
   after_block:

@@ -66,6 +66,10 @@ class LockStep:
         """What envs stepping together must share."""
         return type(self), self.variant, self.spec, self.max_steps, self.novel
 
+    def fill(self) -> np.ndarray:
+        """How far along each subgoal slot is, (n, K) in [0, 1]: reached or not, unless the task's subgoals fill up."""
+        return self.reached.astype(float)
+
     @classmethod
     def join(cls: type[E], envs: Sequence[E]) -> E:
         """One env whose rows are the rows of ``envs`` (same variant, spec and novelty), for one step of all.

@@ -97,6 +97,12 @@ class PlantWateringVec(LockStep):
         self.done |= at_goal | truncated
         return StepResult(self.obs(), np.where(active, r, 0.0), at_goal, truncated, active)
 
+    def fill(self) -> np.ndarray:
+        """Each pot's water against its target (0-1); an absent slot is full."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            share = self.delivered / self.subgoals[..., 2]
+        return np.where(self.has_subgoal, np.clip(share, 0.0, 1.0), 1.0)
+
     def resume(self, states: np.ndarray) -> None:
         """Continue a one-episode env after its logged steps: ``states`` are their next states, in order.
 

@@ -24,6 +24,8 @@ from policies.users import UserConfig
 
 Loc = tuple[str | int, ...]
 """A field path inside a layout, e.g. ``("subgoals", 0, 1)``."""
+FULL = 1.0 - 1e-9
+"""A subgoal whose progress (:meth:`Task.subgoal_progress`) reaches this is reached (sums of a flow round)."""
 
 
 class TaskInterfaceError(ValueError):
@@ -186,6 +188,17 @@ class Task:
             problems.append(((), f"the policy must keep at least one axis; the participant cannot control all of "
                              f"{self.axis_names}"))
         return problems
+
+    def subgoal_progress(self, states: np.ndarray, subgoals: np.ndarray, spec: Any = None) -> np.ndarray:
+        """How far along each subgoal is after each step of a logged trial, (T, K) in [0, 1], from its states after
+        each step (T, d): here, reached (1) from the first step within ``plane.subgoal_radius`` on. A task whose
+        subgoals fill up (a pot's water) says how full."""
+        pos = self.positions(np.asarray(states, float).reshape(-1, len(self.state)))
+        sg = np.asarray(subgoals, float).reshape(-1, np.asarray(subgoals).shape[-1] if len(subgoals) else 2)
+        if not len(sg) or not len(pos):
+            return np.zeros((len(pos), len(sg)))
+        near = np.linalg.norm(pos[:, None, :] - sg[None, :, :2], axis=2) <= self.plane.subgoal_radius
+        return np.maximum.accumulate(near, axis=0).astype(float)
 
     # -- what every task implements ---------------------------------------------------------------------------
     @required

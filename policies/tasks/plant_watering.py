@@ -22,7 +22,7 @@ from policies.envs.watering import SPEC, WateringSpec
 from policies.envs.watering_vector import PlantWateringVec
 from policies.layouts import Layouts
 from policies.projection import ProjectionConfig
-from policies.tasks.base import Component, Loc, Measure, Plane, Task
+from policies.tasks.base import FULL, Component, Loc, Measure, Plane, Task
 from policies.users import UserConfig
 from policies.watering_layouts import watering_layouts
 from policies.watering_user import WateringUser
@@ -198,23 +198,31 @@ class PlantWatering(Task):
         states = np.asarray(states, float).reshape(-1, w.STATE_DIM)
         if len(states) == 0:
             return None
-        pots = _pots(subgoals, spec)
+        full = self.subgoal_progress(states, subgoals, spec) >= FULL
         ready = 0
-        if len(pots):
-            into, _ = w.pour(
-                states[:, :2],
-                states[:, 2],
-                np.repeat(pots[None], len(states), 0),
-                np.ones((len(states), len(pots)), bool),
-                spec,
-            )
-            full = np.cumsum(into, axis=0) >= pots[:, 2] - 1e-9
+        if full.shape[1]:
             if not full[-1].all():
                 return None
-            ready = int(max(np.argmax(full[:, k]) for k in range(len(pots))))
+            ready = int(max(np.argmax(full[:, k]) for k in range(full.shape[1])))
         near = length(states[:, :2] - np.asarray(goal, float)) <= spec.goal_tolerance
         at_goal = np.flatnonzero(near & (np.arange(len(states)) >= ready))
         return int(at_goal[0]) if len(at_goal) else None
+
+    def subgoal_progress(self, states: np.ndarray, subgoals: np.ndarray, spec: Any = None) -> np.ndarray:
+        """Each pot's water against its target after each step (T, K), poured again from the logged states."""
+        spec = spec or SPEC
+        states = np.asarray(states, float).reshape(-1, w.STATE_DIM)
+        pots = _pots(subgoals, spec)
+        if not len(pots) or not len(states):
+            return np.zeros((len(states), len(pots)))
+        into, _ = w.pour(
+            states[:, :2],
+            states[:, 2],
+            np.repeat(pots[None], len(states), 0),
+            np.ones((len(states), len(pots)), bool),
+            spec,
+        )
+        return np.clip(np.cumsum(into, axis=0) / pots[:, 2], 0.0, 1.0)
 
     def trial_measures(self, states: np.ndarray, subgoals: np.ndarray, spec: Any = None) -> dict[str, float]:
         spec = spec or SPEC

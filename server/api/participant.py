@@ -24,6 +24,7 @@ from server.db import crud
 from server.deps import TOKEN_COOKIE, ConsentedTokenDep, PlatformDep, participant_token_of
 from server.pages import SCENE_PHASES, STATIC, ended_content, message_page, page_content, session_page, step_view
 from server.platform import LiveSession, Platform, PlatformError
+from server.scene.tasks import scene_lines_of
 from study.answers import AnswerError
 from study.definition import LikertItem, TextItem, TlxSubscale
 from study.plan import build_plan
@@ -80,7 +81,8 @@ def _envelope(
 def _page(live: LiveSession) -> dict[str, Any]:
     step = live.session.step
     questions = live.session.questions() if step.phase in ("questionnaire", "final_questionnaire") else ()
-    return page_content(step, questions, live.session.definition.vocabulary)
+    definition = live.session.definition
+    return page_content(step, questions, definition.vocabulary, scene_lines_of(definition.task))
 
 
 def _state(live: LiveSession, *, html: bool = False) -> dict[str, Any]:
@@ -263,7 +265,7 @@ def _visitor_state(platform: Platform, request: Request, *, html: bool = False) 
     plan = build_plan(runtime.definition, list(runtime.definition.conditions))  # its length only, no seat yet
     step, n = plan[0], len(plan)
     progress = {"step": 1, "steps": n, "label": step.progress, "text": f"Step 1 of {n} · {step.progress}"}
-    page = page_content(step, (), runtime.definition.vocabulary)
+    page = page_content(step, (), runtime.definition.vocabulary, scene_lines_of(runtime.definition.task))
     return _envelope(None, runtime.definition.title, step.phase, step.index, 0, progress, page, None, html)
 
 

@@ -6,11 +6,13 @@ outcome, a gap in the log). The console itself knows no task's geometry.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import viser
 
-from policies.tasks import DEFAULT_TASK
+from policies.tasks import DEFAULT_TASK, task_named
+from policies.tasks.base import FULL
 from server.scene.tasks import ConsoleView, NoRenderer, TaskRenderer, renderer_for
 
 
@@ -43,7 +45,14 @@ def view(
     return found.console_view(client, start, goal, subgoals, words, trail=trail, path=path)
 
 
-def reached_by(task: str | None, path: np.ndarray, subgoals: Sequence[Sequence[float]]) -> list[bool]:
-    """Which subgoals a path has reached, by the task's renderer."""
-    found = renderer(task)
-    return found.reached(path, subgoals) if found is not None else [False] * len(subgoals)
+def progress(
+    task: str | None, states: np.ndarray, subgoals: Sequence[Sequence[float]], spec: Any = None
+) -> tuple[list[bool], list[float]]:
+    """Which subgoals a logged trial has reached by its last state, and how full each is (0-1), by the task."""
+    found = task_named(task or DEFAULT_TASK)
+    if not len(subgoals):
+        return [], []
+    if not len(states):
+        return [False] * len(subgoals), [0.0] * len(subgoals)
+    last = found.subgoal_progress(np.asarray(states, float), np.asarray(subgoals, float), spec)[-1]
+    return [bool(f >= FULL) for f in last], [float(f) for f in last]

@@ -149,7 +149,7 @@ class LiveView(ViewerThread):
             name = runtime.definition.user_axes[0]
             command = float(dict(payload.user_command).get(name, 0.0))
             if shown is not None:
-                shown.show(payload.start, command=command, reached=(), imagined=None)
+                shown.show(task.state_of(payload.start, payload.goal), command=command, reached=(), imagined=None)
             self.detail.content = (
                 f"Asked where the robot is after {payload.steps_ahead} steps (command {command:+.2f} on {name})."
             )
@@ -200,6 +200,7 @@ class LiveView(ViewerThread):
             return
         self.detail.content = "Countdown: the trial has not logged a step yet."
         trial_id, last_t, path = None, 0, np.asarray([layout.start[:2]], float)
+        states = np.zeros((0, len(task.state)))  # the state after each step drawn so far (a pot's water)
         checked = 0.0
         while not self.stopped.wait(POLL_S):
             if trial_id is None:
@@ -211,18 +212,20 @@ class LiveView(ViewerThread):
             new = self._steps(trial_id, last_t)
             if new and last_t == 0 and len(new) > 2:  # opened mid-trial: the trail so far in one node
                 path = np.vstack([path, [task.positions(r.next_state) for r in new[:-1]]])
+                states = np.asarray([r.next_state for r in new[:-1]], float)
                 view = drawing.view(
                     self.client, task.name, layout.start, layout.goal, layout.subgoals, words, trail=True, path=path
                 )
                 assert view is not None
                 new = new[-1:]
             for r in new:
-                xy = task.positions(r.next_state)
-                path = np.vstack([path, [xy]])
-                imagined = task.positions(r.imagined_state) if r.ood and r.imagined_state else None
+                state = np.asarray(r.next_state, float)
+                path = np.vstack([path, [task.positions(state)]])
+                states = np.vstack([states, [state]])
+                imagined = r.imagined_state if r.ood and r.imagined_state else None
                 command = float(r.user_action[axis]) if r.user_action else None
-                reached = drawing.reached_by(task.name, path, layout.subgoals)
-                view.show(xy, command=command, reached=reached, imagined=imagined)
+                reached, fill = drawing.progress(task.name, states, layout.subgoals, runtime.task.spec)
+                view.show(state, command=command, reached=reached, imagined=imagined, fill=fill)
                 last_t = r.n
             if new:
                 r = new[-1]

@@ -20,9 +20,9 @@ from sqlalchemy import func, select
 from sqlalchemy.engine import Connection
 
 from analysis.database import Schema
-from analysis.tables import STATE
 from policies.partition import AXES
 from policies.tasks import DEFAULT_TASK, Task, task_named
+from policies.tasks.base import FULL
 from study.definition import StudyDefinition, StudyDefinitionError, load_study
 
 AXIS_NAMES = tuple(AXES)
@@ -38,19 +38,23 @@ class TrialLog:
     condition: str | None
     block: int | None
     outcome: str | None
-    start: tuple[float, float]
+    start: tuple[float, ...]
+    """As the layout gives it: the position first (a watering start may add the tilt)."""
     goal: tuple[float, float]
-    subgoals: list[tuple[float, float]]
+    subgoals: list[tuple[float, ...]]
+    """As the layout gives them: the position first (a flower pot may add its litres)."""
     study_yaml: str
     t: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     position: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     """The robot after each step (its ``next_state``, else its ``state``)."""
+    states: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """The whole state after each step (what a renderer draws beyond the position: the can's tilt, say)."""
     user: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     policy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     ood: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     score: np.ndarray = field(default_factory=lambda: np.zeros(0))
     imagined: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    """Where the imagined state puts the robot (NaN where the policy acted on the real state)."""
+    """The imagined state of each step, whole (NaN where the policy acted on the real state)."""
     prediction: dict[str, Any] | None = None
     """A prediction trial's row: ``shown`` (x, y), ``command``, ``clicked``, ``true``, ``steps_ahead``, ``error``."""
 
@@ -71,11 +75,27 @@ class TrialLog:
         return task_named(self.task)
 
     @property
+    def spec(self) -> Any:
+        """The task as the study ran it (its pace), which a pot's water depends on."""
+        task = self.task_module
+        return task.spec_at(self.definition.step_length) if self.definition else task.spec
+
+    @property
+    def start_state(self) -> np.ndarray:
+        """The state the trial started in (its goal filled in)."""
+        return self.task_module.state_of(self.start, self.goal)
+
+    @property
     def user_axis(self) -> int:
         """The participant's axis (the task's default), for the command arrow and the timeline."""
         task = self.task_module
         axes = self.definition.user_axes if self.definition else task.default_user_axes
         return task.axis_names.index(axes[0])
+
+    @property
+    def policy_axis(self) -> int:
+        """The first axis the policy keeps, for the timeline's policy action."""
+        return next(i for i in range(len(self.task_module.axes)) if i != self.user_axis)
 
     @property
     def words(self) -> tuple[str, str]:
@@ -90,14 +110,11 @@ class TrialLog:
         return [(a + 1, b - 1) for a, b in itertools.pairwise(ts) if b - a > 1]
 
     def reached(self) -> list[int | None]:
-        """For each subgoal, the index of the first step that reached it (None: never)."""
-        out: list[int | None] = []
-        for sg in self.subgoals:
-            near = np.flatnonzero(
-                np.linalg.norm(self.position - np.asarray(sg)[:2], axis=1) <= self.task_module.plane.subgoal_radius
-            )
-            out.append(int(near[0]) if len(near) else None)
-        return out
+        """For each subgoal, the index of the first step that reached it (None: never), by the task's own test."""
+        if not self.subgoals:
+            return []
+        full = self.task_module.subgoal_progress(self.states, np.asarray(self.subgoals, float), self.spec) >= FULL
+        return [int(np.argmax(full[:, k])) if full[:, k].any() else None for k in range(full.shape[1])]
 
 
 def _xy(values: Any) -> tuple[float, float] | None:
@@ -106,11 +123,15 @@ def _xy(values: Any) -> tuple[float, float] | None:
     return float(values[0]), float(values[1])
 
 
-def _layout(raw: Any) -> tuple[tuple[float, float], tuple[float, float], list[tuple[float, float]]]:
+def _full(values: Any) -> tuple[float, ...] | None:
+    return None if _xy(values) is None else tuple(float(v) for v in values)
+
+
+def _layout(raw: Any) -> tuple[tuple[float, ...], tuple[float, float], list[tuple[float, ...]]]:
     layout = raw if isinstance(raw, dict) else json.loads(raw or "{}")
-    start = _xy(layout.get("start")) or (0.0, 0.0)
+    start = _full(layout.get("start")) or (0.0, 0.0)
     goal = _xy(layout.get("goal")) or (0.0, 0.0)
-    return start, goal, [s for s in (_xy(v) for v in layout.get("subgoals") or []) if s is not None]
+    return start, goal, [s for s in (_full(v) for v in layout.get("subgoals") or []) if s is not None]
 
 
 def _vectors(rows: list[Any], width: int) -> np.ndarray:
@@ -178,19 +199,20 @@ def db_trial(conn: Connection, trial_id: int) -> TrialLog | None:
         log,
         t=[r.n for r in steps],
         position=_vectors([r.next_state or r.state for r in steps], 2),
+        states=_vectors([r.next_state or r.state for r in steps], len(log.task_module.state)),
         user=_vectors([r.user_action for r in steps], len(log.task_module.axes)),
         policy=_vectors([r.policy_action for r in steps], len(log.task_module.axes)),
         ood=[bool(r.ood) for r in steps],
         score=[np.nan if r.ood_score is None else r.ood_score for r in steps],
-        imagined=_vectors([r.imagined_state for r in steps], 2),
+        imagined=_vectors([r.imagined_state for r in steps], len(log.task_module.state)),
     )
     if row.kind == "prediction":
         pr = s.prediction.c
         found = conn.execute(select(s.prediction).where(pr.trial_id == trial_id).order_by(pr.id).limit(1)).first()
         if found is not None:
             log.prediction = {
-                "shown": _xy(found.state_shown),
-                "command": _xy(found.user_command),
+                "shown": _full(found.state_shown),
+                "command": _full(found.user_command),
                 "clicked": _xy(found.clicked),
                 "true": _xy(found.true_outcome),
                 "steps_ahead": found.steps_ahead,
@@ -204,9 +226,11 @@ def fill(log: TrialLog, **columns: Any) -> None:
     log.t = np.asarray(columns["t"], int).reshape(-1)
     log.ood = np.asarray(columns["ood"], bool).reshape(-1)
     log.score = np.asarray(columns["score"], float).reshape(-1)
-    width = {"user": len(log.task_module.axes), "policy": len(log.task_module.axes)}
+    d = len(log.task_module.state)
+    width = {"user": len(log.task_module.axes), "policy": len(log.task_module.axes), "imagined": d}
     for name in ("position", "user", "policy", "imagined"):
         setattr(log, name, np.asarray(columns[name], float).reshape(-1, width.get(name, 2)))
+    log.states = np.asarray(columns["states"], float).reshape(-1, d)
 
 
 # -- an export ---------------------------------------------------------------------------------------
@@ -249,37 +273,39 @@ def export_trial(frames: dict[str, pd.DataFrame], study_yaml: str, trial_id: int
         None if pd.isna(r.outcome) else str(r.outcome),
         (float(r.start_x), float(r.start_y)) if not pd.isna(r.start_x) else (0.0, 0.0),
         (float(r.goal_x), float(r.goal_y)) if not pd.isna(r.goal_x) else (0.0, 0.0),
-        [(float(a), float(b)) for a, b in subgoals],
+        [tuple(float(v) for v in sg) for sg in subgoals],
         study_yaml,
     )
     steps = frames["steps"][frames["steps"]["trial_id"] == trial_id].sort_values("t")
-    position = _pair(steps, "next_", STATE[:2])
-    lacking = np.isnan(position).any(axis=1)
-    position[lacking] = _pair(steps, "", STATE[:2])[lacking]
+    names = log.task_module.state_names
+    states = _pair(steps, "next_", names)
+    lacking = np.isnan(states).any(axis=1)
+    states[lacking] = _pair(steps, "", names)[lacking]
     fill(
         log,
         t=steps["t"].to_numpy(int),
-        position=position,
+        position=log.task_module.positions(states),
+        states=states,
         user=_pair(steps, "user_action_", log.task_module.axis_names),
         policy=_pair(steps, "policy_action_", log.task_module.axis_names),
         ood=steps["ood"].fillna(False).to_numpy(bool),
         score=steps["ood_score"].to_numpy(float),
-        imagined=_pair(steps, "imagined_", STATE[:2]),
+        imagined=_pair(steps, "imagined_", names),
     )
     if log.kind == "prediction":
         p = frames["predictions"][frames["predictions"]["trial_id"] == trial_id]
         if len(p):
             q = p.iloc[0]
 
-            def two(prefix: str, names: tuple[str, ...] = AXIS_NAMES) -> tuple[float, float] | None:
-                values = [q[f"{prefix}{n}"] for n in names]
-                return None if any(pd.isna(v) for v in values) else (float(values[0]), float(values[1]))
+            def vector(prefix: str, names: tuple[str, ...] = AXIS_NAMES) -> tuple[float, ...] | None:
+                values = [q.get(f"{prefix}{n}") for n in names]
+                return None if any(v is None or pd.isna(v) for v in values) else tuple(float(v) for v in values)
 
             log.prediction = {
-                "shown": two("shown_", STATE[:2]),
-                "command": two("user_command_"),
-                "clicked": two("clicked_"),
-                "true": two("true_"),
+                "shown": vector("shown_", names),
+                "command": vector("user_command_", log.task_module.axis_names),
+                "clicked": vector("clicked_"),
+                "true": vector("true_"),
                 "steps_ahead": int(q.steps_ahead),
                 "error": None if pd.isna(q.error) else float(q.error),
             }

@@ -30,7 +30,7 @@ def timeline(log: TrialLog, threshold: float | None) -> tuple[tuple[np.ndarray, 
 
     A gap in the log becomes a row of NaN (uPlot breaks its lines there).
     """
-    user, other = log.user_axis, 1 - log.user_axis
+    user, other = log.user_axis, log.policy_axis
     rows: list[list[float]] = []
     reached = {i for i in log.reached() if i is not None}
     previous = 0
@@ -146,7 +146,7 @@ class Replay(ViewerThread):
             missing = ", ".join(f"{a}" if a == b else f"{a}–{b}" for a, b in gaps)
             plural = "s" if len(gaps) > 1 or gaps[0][0] != gaps[0][1] else ""
             head += f"\n\n**Missing from the log: step{plural} {missing}.**"
-            starts = np.vstack([[log.start], log.position])
+            starts = np.vstack([[log.start[:2]], log.position])
             for g, (a, b) in enumerate(gaps):
                 i = int(np.searchsorted(log.t, b + 1))  # the first logged step after the gap
                 self.view.gap(g, starts[i], log.position[i], f"missing {a}–{b}" if a != b else f"missing {a}")
@@ -162,7 +162,7 @@ class Replay(ViewerThread):
         p = log.prediction or {}
         command = p.get("command")
         value = float(command[log.user_axis]) if command else None
-        self.view.show(p.get("shown") or log.start, command=value, reached=(), imagined=None)
+        self.view.show(p.get("shown") or log.start_state, command=value, reached=(), imagined=None)
         self.view.prediction(p.get("clicked"), p.get("true"))
         if not p:
             self.status.content += "\n\n**The prediction's row is not in the log**: the state shown is drawn."
@@ -182,7 +182,7 @@ class Replay(ViewerThread):
         if i == self.drawn:
             return
         self.drawn = i
-        path = np.vstack([[log.start], log.position[: i + 1]])
+        path = np.vstack([[log.start[:2]], log.position[: i + 1]])
         # The trail in runs between gaps: a line never crosses missing steps (the gap's own line does).
         cuts = [int(np.searchsorted(log.t, b + 1)) + 1 for _, b in log.gaps()]
         for r, (a, b) in enumerate(zip([0, *cuts], [*cuts, len(path)], strict=True)):
@@ -194,13 +194,15 @@ class Replay(ViewerThread):
                 self.client.scene.remove_by_name(f"/task/replay_trail_{r}")
                 del self.runs[r]
         imagined = log.imagined[i] if log.ood[i] else None
+        reached, fill = drawing.progress(log.task, log.states[: i + 1], log.subgoals, log.spec)
         self.view.show(
-            log.position[i],
+            log.states[i],
             command=float(log.user[i, log.user_axis]) if np.isfinite(log.user[i, log.user_axis]) else None,
-            reached=drawing.reached_by(log.task, path, log.subgoals),
+            reached=reached,
+            fill=fill,
             imagined=imagined,
         )
-        other = 1 - log.user_axis
+        other = log.policy_axis
         over = ""
         if self.threshold is not None and np.isfinite(log.score[i]):
             over = f" {'>' if log.score[i] > self.threshold else '≤'} threshold {self.threshold:.3g}"

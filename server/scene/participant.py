@@ -22,7 +22,7 @@ import viser
 
 from server.platform import LiveSession, Platform
 from server.scene.clock import Clocks, Job
-from server.scene.render import PREDICTION, REACHED, camera_moved, label_sides, plane_point, top_down
+from server.scene.render import PREDICTION, REACHED, label_sides, plane_point
 from server.scene.tasks import TaskRenderer, renderer_for
 from study.definition import Layout, PracticeTrial
 from study.plan import Rollout
@@ -37,7 +37,6 @@ HOLD_RELEASE_S = 0.15
 """A hold button counts as released this long after its last repeat (viser sends no release)."""
 OUTCOME_PAUSE_S = 1.5
 """How long a trial's outcome stays on screen before the session moves on (and the page changes view)."""
-SLIDER_LABEL = "Your control"
 READY_MARKER = "ioda-scene-ready"
 SLIDER_OWNS_S = 0.3
 """After the participant moves the slider, the scene leaves it alone this long (their value wins over any echo)."""
@@ -105,9 +104,10 @@ class ParticipantScene:
         mark_ready(gui)
         self.status = gui.add_markdown("Loading…")
         self.timer = gui.add_markdown(" ", visible=False)
-        self.slider = gui.add_slider(SLIDER_LABEL, min=-1.0, max=1.0, step=0.05, initial_value=0.0)
-        self.left = gui.add_button("◀ Hold to steer left")
-        self.right = gui.add_button("Hold to steer right ▶")
+        slider_label, minus, plus = self.renderer.control_labels
+        self.slider = gui.add_slider(slider_label, min=-1.0, max=1.0, step=0.05, initial_value=0.0)
+        self.left = gui.add_button(minus)
+        self.right = gui.add_button(plus)
         self.next_button = gui.add_button("Next", visible=False)
         self._controls(False)
 
@@ -144,10 +144,10 @@ class ParticipantScene:
 
         @self.client.camera.on_update
         def _(_: object) -> None:
-            # No public camera lock: put the framed top-down view back whenever a drag, a key or a resized
+            # No public camera lock: put the task's fixed view back whenever a drag, a key or a resized
             # canvas changed it.
-            if camera_moved(self.client, self.renderer.frame_half):
-                top_down(self.client, self.renderer.frame_half)
+            if not self.renderer.framed(self.client):
+                self.renderer.frame(self.client)
 
     def _controls(self, visible: bool) -> None:
         for handle in (self.slider, self.left, self.right):
@@ -235,8 +235,7 @@ class ParticipantScene:
                 return  # watched only in part: not logged, shown again on return
             at = min(at + per_frame, last)
             i = min(int(at), last - 1)
-            here, there = task.positions(states[i]), task.positions(states[i + 1])
-            scene.move(here + (at - i) * (there - here))
+            scene.move(states[i] + (at - i) * (states[i + 1] - states[i]))
         if self._sleep(0.6):
             with self.live.lock:
                 self.live.session.finish_rollout()
@@ -248,11 +247,13 @@ class ParticipantScene:
         self._controls(False)
         scene = self.renderer.scene(self.client, trial.start, trial.goal, trial.subgoals, trail=False, words=self.words)
         value = float(prompt.command[self.platform_axis])
-        scene.move(trial.start, command=value)
+        scene.move(self.live.session.task.task.state_of(trial.start, trial.goal), command=value)
         seconds = trial.steps_ahead / self.live.session.definition.control_rate_hz
+        thing, ground = self.renderer.robot_word, self.renderer.ground_word
         self.status.content = (
             f"**{progress}** — {prompt.label}\n\n{self.renderer.describe_command(value)}\n\n"
-            f"**Click where you think the robot will be after {seconds:.1f} s** ({trial.steps_ahead} steps)."
+            f"**Click on the {ground} where you think the {thing} will be after {seconds:.1f} s** "
+            f"({trial.steps_ahead} steps)."
         )
         with self.live.lock:
             result = self.live.session.answered_prediction()  # clicked before a reload: the outcome again
@@ -268,8 +269,8 @@ class ParticipantScene:
                     raise
                 log.info("scene %s: %s", self.client.client_id, exc)
                 self.client.add_notification(
-                    "Please click on the ground",
-                    "That click was outside the area the robot can reach.",
+                    f"Please click on the {self.renderer.ground_word}",
+                    f"That click was outside the area the {self.renderer.robot_word} can reach.",
                     auto_close_seconds=3.0,
                 )
         click = tuple(result.clicked)
@@ -278,7 +279,9 @@ class ParticipantScene:
             scene.mark("clicked", click, PREDICTION, "your guess", guess_dy)
             scene.path_line("outcome", result.path, REACHED)
             scene.mark("actual", result.path[-1], REACHED, "where it went", outcome_dy)
-            self.status.content = f"**{progress}**\n\nHere is where the robot actually went. Press **Next**."
+            self.status.content = (
+                f"**{progress}**\n\nHere is where the {self.renderer.robot_word} actually went. Press **Next**."
+            )
         else:
             scene.mark("clicked", click, PREDICTION, "your guess", 0.14)
             self.status.content = f"**{progress}**\n\nThanks! Press **Next**."
@@ -317,9 +320,8 @@ class ParticipantScene:
             self.live.command[:] = self.live.keys
         assert isinstance(layout, Layout)
         practice = isinstance(layout, PracticeTrial)
-        subgoal, goal = self.words
         # A resumed trial is drawn where it stopped, with its trail and the subgoals reached so far.
-        reached = trial.env.reached[0][trial.env.has_subgoal[0]].tolist()
+        view = trial.view()
         scene = self.renderer.scene(
             self.client,
             layout.start,
@@ -327,7 +329,9 @@ class ParticipantScene:
             layout.subgoals,
             words=self.words,
             path=trial.path_so_far,
-            reached=reached,
+            reached=view.subgoals_reached,
+            fill=view.fill,
+            state=view.state,
         )
         if trial.done:  # ended before the process stopped, and not yet moved on
             self._outcome(progress, trial, practice)
@@ -366,15 +370,14 @@ class ParticipantScene:
                 finished.set()
             value = float(record.user_action[self.platform_axis])
             try:
-                scene.move(view.position, command=value, reached=view.subgoals_reached)
+                scene.move(view.state, command=value, reached=view.subgoals_reached, fill=view.fill)
                 self._show_command(value)
                 clock_text = time_left(trial.max_steps - view.t, hz)
                 if clock_text != shown["seconds"]:  # once a second, not every frame
                     shown["seconds"] = self.timer.content = clock_text
                 if view.newly_reached:
-                    self.client.add_notification(
-                        f"{subgoal.capitalize()} reached!", f"Now head for the {goal}.", auto_close_seconds=2.0
-                    )
+                    title, body = self.renderer.reached_note(self.words)
+                    self.client.add_notification(title, body, auto_close_seconds=2.0)
             except RuntimeError:
                 # viser sets an asyncio.Event from this thread, which now and then races its event loop
                 # ("deque mutated during iteration"). The step is logged; the next frame redraws.

@@ -105,6 +105,64 @@ def trail_chunk(n_segments: int, offset: int) -> tuple[int, int]:
     return chunk, max(0, chunk * TRAIL_CHUNK - offset - (TRAIL_EVERY - 1))
 
 
+class Trail:
+    """A path drawn as it grows: the points so far as one node, then new segments in chunks of ``TRAIL_CHUNK``.
+
+    A frame resends only the newest chunk, so a 30 s trial costs the same per frame at its end as at its start. The
+    trail follows every ``TRAIL_EVERY`` frames: it trails the robot by at most ~0.1 s, and a frame in between
+    carries one message fewer. Participants started together would redraw (and start new chunks) in the same clock
+    rounds: offset by client, every round carries an even share of the trail messages.
+    """
+
+    def __init__(
+        self, client: viser.ClientHandle, points: np.ndarray, *, z: float, on: bool, name: str = "/task/trail"
+    ) -> None:
+        self.client = client
+        self.z = z
+        self.on = on
+        self.name = name
+        self._phase = client.client_id % TRAIL_EVERY
+        self._chunk_offset = (client.client_id * 7) % TRAIL_CHUNK
+        pts = np.asarray(points, float).reshape(-1, 2)
+        self.path: list[tuple[float, float]] = [(float(x), float(y)) for x, y in pts]
+        self._handle: viser.LineSegmentsHandle | None = None
+        self._chunk = -1
+        if on and len(pts) >= 2:  # the trail so far, one node; new segments continue in chunks
+            client.scene.add_line_segments(
+                f"{name}/resumed", self._segments(pts), colors=TRAIL, thickness=3.0, thickness_units="screen"
+            )
+
+    def _segments(self, pts: np.ndarray) -> np.ndarray:
+        segments = np.stack([pts[:-1], pts[1:]], axis=1)
+        return np.concatenate([segments, np.full((len(segments), 2, 1), self.z)], axis=2)
+
+    def add(self, x: float, y: float) -> None:
+        """One more point; every ``TRAIL_EVERY`` of them, the newest chunk is sent."""
+        self.path.append((x, y))
+        if self.on and len(self.path) >= 2 and (len(self.path) + self._phase) % TRAIL_EVERY == 0:
+            # A chunk starts TRAIL_EVERY - 1 segments early: the last ones of the previous chunk may not have
+            # been drawn before it was left, and the overlap closes that gap.
+            chunk, first = trail_chunk(len(self.path) - 1, self._chunk_offset)
+            segments = self._segments(np.array(self.path[first:]))
+            if self._handle is None or self._chunk != chunk:
+                self._handle = self.client.scene.add_line_segments(
+                    f"{self.name}/{chunk}", segments, colors=TRAIL, thickness=3.0, thickness_units="screen"
+                )
+                self._chunk = chunk
+            else:
+                self._handle.points = segments
+
+
+def path_line(
+    client: viser.ClientHandle, name: str, path: np.ndarray, color: tuple[int, int, int], z: float
+) -> None:
+    """A whole path as one line node (an outcome, a replayed trail, a gap)."""
+    pts = np.asarray(path, float).reshape(-1, 2)
+    seg = np.stack([pts[:-1], pts[1:]], axis=1)
+    seg = np.concatenate([seg, np.full((len(seg), 2, 1), z)], axis=2)
+    client.scene.add_line_segments(name, seg, colors=color, thickness=4.0, thickness_units="screen")
+
+
 def plane_point(origin: Sequence[float], direction: Sequence[float]) -> tuple[float, float] | None:
     """Where a click ray meets the task plane z = 0 (None if it runs parallel or away, or is not a finite ray)."""
     o, d = np.asarray(origin, float).reshape(-1), np.asarray(direction, float).reshape(-1)

@@ -11,8 +11,12 @@ import datetime as dt
 import math
 import re
 import time
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
+import numpy as np
 from playwright.sync_api import Error as PlaywrightError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -71,30 +75,56 @@ SCENE_JS = """
       }
       return [x0, y0, x1, y1];
     },
-    watch(region, threshold, timeoutMs) {
-      // From now on, every animation frame: has the robot's x moved by `threshold` pixels?
-      const whole = this.robot(region);
+    until(probe, changed, timeoutMs) {
+      // Every animation frame from now on: has probe() changed from its first value (changed(now, first))?
+      // The check runs after every animation frame's callbacks (a task queued from the frame): the scene's own
+      // render of that frame has run by then, whichever callback was registered first.
+      const base = probe();
       this.result = null;
-      if (!whole) return null;
-      // Then only a small window around the robot: reading pixels is slow on a software renderer.
-      region = [Math.round(whole.x - 60), Math.round(whole.y - 50), 120, 100];
-      const base = this.robot(region);
-      const until = performance.now() + timeoutMs;
-      // The check runs after every animation frame's callbacks (a task queued from the frame): the
-      // scene's own render of that frame has run by then, whichever callback was registered first.
+      if (!base) return null;
+      const deadline = performance.now() + timeoutMs;
       const check = (ts) => {
-        const p = this.robot(region);
-        if (p && base && Math.abs(p.x - base.x) >= threshold) {
+        const p = probe();
+        if (p && changed(p, base)) {
           this.result = { frameAt: performance.timeOrigin + ts, seenAt: performance.timeOrigin + performance.now(),
-                          dx: p.x - base.x };
+                          dx: p.x - base.x, turned: (p.angle || 0) - (base.angle || 0) };
           return;
         }
-        if (performance.now() > until) { this.result = { timeout: true }; return; }
+        if (performance.now() > deadline) { this.result = { timeout: true }; return; }
         requestAnimationFrame(step);
       };
       const step = (ts) => setTimeout(() => check(ts), 0);
       requestAnimationFrame(step);
       return base;
+    },
+    watch(region, threshold, timeoutMs) {
+      // Has the robot's x moved by `threshold` pixels?
+      const whole = this.robot(region);
+      if (!whole) { this.result = null; return null; }
+      // Then only a small window around the robot: reading pixels is slow on a software renderer.
+      const near = [Math.round(whole.x - 60), Math.round(whole.y - 50), 120, 100];
+      return this.until(() => this.robot(near), (p, base) => Math.abs(p.x - base.x) >= threshold, timeoutMs);
+    },
+    can(region) {
+      // The watering can is the scene's only Okabe-Ito yellow: its pixels' centroid and principal axis (degrees).
+      const [x0, y0, w, h] = region;
+      const d = this.read(x0, y0, w, h);
+      let n = 0, sx = 0, sy = 0, sxx = 0, syy = 0, sxy = 0;
+      for (let i = 0; i < w * h; i++) {
+        const r = d[4 * i], g = d[4 * i + 1], b = d[4 * i + 2];
+        if (r > 150 && g > 140 && b < 110 && r - b > 90) {
+          const x = i % w, y = Math.floor(i / w);
+          n++; sx += x; sy += y; sxx += x * x; syy += y * y; sxy += x * y;
+        }
+      }
+      if (n < 30) return null;
+      const mx = sx / n, my = sy / n;
+      const a = sxx / n - mx * mx, c = syy / n - my * my, b2 = sxy / n - mx * my;
+      return { x: x0 + mx, y: y0 + my, n, angle: (0.5 * Math.atan2(2 * b2, a - c) * 180) / Math.PI };
+    },
+    watchTilt(region, thresholdDeg, timeoutMs) {
+      // Has the can turned by `thresholdDeg` on screen?
+      return this.until(() => this.can(region), (p, base) => Math.abs(p.angle - base.angle) >= thresholdDeg, timeoutMs);
     },
   };
 })();
@@ -159,6 +189,46 @@ class Canvas:
         """A world rectangle as [x, y, w, h] in canvas pixels."""
         (ax, ay), (bx, by) = self.to_page(x0, y1), self.to_page(x1, y0)
         return [round(ax - self.left), round(ay - self.top), round(bx - ax), round(by - ay)]
+
+
+@dataclass
+class Perspective:
+    """The scene canvas on the page, and the world → page mapping of a perspective camera (a 3-D task's view)."""
+
+    left: float
+    top: float
+    width: float
+    height: float
+    position: tuple[float, float, float]
+    look_at: tuple[float, float, float]
+    fov: float
+    """Vertical field of view, radians."""
+
+    def to_page(self, x: float, y: float, z: float = 0.0) -> tuple[float, float]:
+        eye = np.asarray(self.position, float)
+        forward = np.asarray(self.look_at, float) - eye
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, (0.0, 0.0, 1.0))
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        d = np.array([x, y, z]) - eye
+        scale = (self.height / 2) / math.tan(self.fov / 2)
+        depth = float(d @ forward)
+        return (
+            self.left + self.width / 2 + scale * float(d @ right) / depth,
+            self.top + self.height / 2 - scale * float(d @ up) / depth,
+        )
+
+    def region(self, x: float, y: float, z: float, half_px: int) -> list[int]:
+        """A square of ``half_px`` around a world point, as [x, y, w, h] in canvas pixels."""
+        px, py = self.to_page(x, y, z)
+        return [round(px - self.left - half_px), round(py - self.top - half_px), 2 * half_px, 2 * half_px]
+
+
+def perspective(page, position, look_at, fov_of) -> Perspective:  # type: ignore[no-untyped-def]
+    """The canvas of the page's scene as ``Perspective``; ``fov_of(aspect)`` is the camera's field of view."""
+    box = canvas(page)
+    return Perspective(box.left, box.top, box.width, box.height, position, look_at, fov_of(box.width / box.height))
 
 
 def canvas(page) -> Canvas:  # type: ignore[no-untyped-def]
@@ -232,3 +302,59 @@ def hold_key(page, key: str, seconds: float, until=None, longest_s: float = 10.0
         time.sleep(0.1)
     page.keyboard.up(key)
     return start, time.time()
+
+
+def steer_with_keys(  # type: ignore[no-untyped-def]
+    page,
+    trial_of: Callable[[], Any],
+    view_of: Callable[[Any], Any],
+    decide: Callable[[Any, float], str | None],
+    seconds: float,
+    reaction_s: float = 0.3,
+    look_every_s: float = 0.1,
+) -> Any:
+    """Steer the running trial as a person on a keyboard does, until it ends: look at it every ``look_every_s``
+    (``view_of`` reads what a person reads off the screen), act on what was seen ``reaction_s`` ago (``decide``:
+    the key to hold, or None, given that view and the seconds since the start), and roll from one key to the next
+    (the new one down before the old one is up). ``trial_of`` gives the running trial (None between trials).
+    Returns the ended trial."""
+    held: str | None = None
+    seen: deque[tuple[float, Any]] = deque()
+    started = time.monotonic()
+    trial = None
+    while time.monotonic() < started + seconds:
+        trial = trial_of() or trial
+        if trial is not None and trial.done:
+            break
+        now = time.monotonic()
+        seen.append((now, None if trial is None else view_of(trial)))
+        while len(seen) > 1 and seen[1][0] <= now - reaction_s:
+            seen.popleft()
+        key = decide(seen[0][1], now - started)
+        if key != held:
+            if key is not None:
+                page.keyboard.down(key)
+            if held is not None:
+                page.keyboard.up(held)
+            held = key
+        time.sleep(look_every_s)
+    if held is not None:
+        page.keyboard.up(held)
+    assert trial is not None and trial.done, "the trial never ended"
+    return trial
+
+
+def answer_questionnaire(page, comment: str) -> None:  # type: ignore[no-untyped-def]
+    """Answer every item of the questionnaire on the page (the middle of each scale, ``comment`` in text boxes)."""
+    form = page.locator("form#questionnaire")
+    form.wait_for(timeout=60_000)
+    for item in form.locator("[data-item]").all():
+        radios = item.locator("input[type=radio]")
+        if radios.count():
+            radios.nth(radios.count() // 2).check()
+        else:
+            item.locator("textarea").fill(comment)
+    answered = form.element_handle()
+    form.locator("button[type=submit]").click()
+    # The page renders the next step in place: wait until this form is gone, or the next call would answer it again.
+    page.wait_for_function("form => !form.isConnected", arg=answered, timeout=60_000)

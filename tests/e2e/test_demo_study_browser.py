@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import re
 import time
-from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -22,7 +21,16 @@ from sqlalchemy.orm import Session
 
 from server.db.models import Participant, Prediction, Trial
 from study.definition import load_study
-from tests.e2e.browser import canvas, panel, rows, seen_in_panel, steps_of, wait_panel
+from tests.e2e.browser import (
+    answer_questionnaire,
+    canvas,
+    panel,
+    rows,
+    seen_in_panel,
+    steer_with_keys,
+    steps_of,
+    wait_panel,
+)
 from tests.e2e.conftest import ROOT, Shots
 from tests.server.conftest import ADMIN_TOKEN
 from tests.server.live_server import LiveServer, live_server
@@ -55,62 +63,31 @@ class KeyboardParticipant:
         scenes = self.server.app.state.scene.scenes  # type: ignore[attr-defined]
         return scenes[0].trial if scenes else None
 
-    def decide(self, seen: tuple[np.ndarray, np.ndarray] | None, alternate: bool, t: float) -> str | None:
-        if alternate:  # a key always down from the countdown on, L then J each second: the robot never stops
-            return "KeyL" if int(t) % 2 == 0 else "KeyJ"
-        if seen is None:
-            return None
-        pos, target = seen
-        error = target[0] - pos[0]
-        return None if abs(error) < DEAD_BAND else ("KeyL" if error > 0 else "KeyJ")
+    @staticmethod
+    def _view(trial) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+        env = trial.env
+        unreached = np.flatnonzero(~env.reached[0] & env.has_subgoal[0])
+        target = env.subgoals[0, unreached[0]] if len(unreached) else env.goal[0]
+        return env.pos[0].copy(), target.copy()
 
     def steer(self, alternate: bool = False) -> None:
         """Until the running trial ends (the page moves on); ``alternate`` holds a key down to the end."""
-        held: str | None = None
-        seen: deque[tuple[float, tuple[np.ndarray, np.ndarray] | None]] = deque()
-        started = time.monotonic()
-        deadline = started + DEMO.teleop.time_limit_s + DEMO.teleop.countdown_s + 20
-        trial = None
-        while time.monotonic() < deadline:
-            trial = self._scene_trial() or trial
-            if trial is not None and trial.done:
-                break
-            now = time.monotonic()
-            view = None
-            if trial is not None:
-                env = trial.env
-                unreached = np.flatnonzero(~env.reached[0] & env.has_subgoal[0])
-                target = env.subgoals[0, unreached[0]] if len(unreached) else env.goal[0]
-                view = (env.pos[0].copy(), target.copy())
-            seen.append((now, view))
-            while len(seen) > 1 and seen[1][0] <= now - REACTION_S:
-                seen.popleft()
-            key = self.decide(seen[0][1], alternate, now - started)
-            if key != held:
-                if key is not None:  # the new key down before the old one is up, as a person rolls between keys
-                    self.page.keyboard.down(key)
-                if held is not None:
-                    self.page.keyboard.up(held)
-                held = key
-            time.sleep(LOOK_EVERY_S)
-        if held is not None:
-            self.page.keyboard.up(held)
-        assert trial is not None and trial.done, "the trial never ended"
+
+        def decide(seen: tuple[np.ndarray, np.ndarray] | None, t: float) -> str | None:
+            if alternate:  # a key always down from the countdown on, L then J each second: the robot never stops
+                return "KeyL" if int(t) % 2 == 0 else "KeyJ"
+            if seen is None:
+                return None
+            pos, target = seen
+            error = target[0] - pos[0]
+            return None if abs(error) < DEAD_BAND else ("KeyL" if error > 0 else "KeyJ")
+
+        seconds = DEMO.teleop.time_limit_s + DEMO.teleop.countdown_s + 20
+        steer_with_keys(self.page, self._scene_trial, self._view, decide, seconds, REACTION_S, LOOK_EVERY_S)
 
 
 def _answer_questionnaire(page) -> None:  # type: ignore[no-untyped-def]
-    form = page.locator("form#questionnaire")
-    form.wait_for(timeout=60_000)
-    for item in form.locator("[data-item]").all():
-        radios = item.locator("input[type=radio]")
-        if radios.count():
-            radios.nth(radios.count() // 2).check()
-        else:
-            item.locator("textarea").fill("The robots differed when I steered far out.")
-    answered = form.element_handle()
-    form.locator("button[type=submit]").click()
-    # The page renders the next step in place: wait until this form is gone, or the next call would answer it again.
-    page.wait_for_function("form => !form.isConnected", arg=answered, timeout=60_000)
+    answer_questionnaire(page, "The robots differed when I steered far out.")
 
 
 def test_the_demo_study_walked_whole_at_full_length(server: LiveServer, context, shots: Shots, db: Session) -> None:  # type: ignore[no-untyped-def]

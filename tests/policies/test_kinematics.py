@@ -1,4 +1,5 @@
-"""The plant-watering arm: pybullet's IK of every pose the task can reach, checked by forward kinematics."""
+"""The plant-watering arm: pybullet's IK of every pose the task can reach, checked by forward kinematics, and the
+shipped pose table the scene draws from (solved again here and compared)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from policies.envs.watering import SPEC
-from policies.kinematics import EE_HEIGHT, Arm, urdf_path
+from policies.kinematics import EE_HEIGHT, SHIPPED_TABLE, Arm, PoseTable, pose_table, urdf_path
 
 TOLERANCE = 0.005
 """Metres: forward kinematics of the IK solution lands within 5 mm of the target."""
@@ -48,3 +49,22 @@ def test_a_seeded_pose_follows_the_previous_frame(arm: Arm) -> None:
     first = arm.pose(np.array([0.5, 0.0]), 0.3)
     nxt = arm.pose(np.array([0.51, 0.01]), 0.4, seed=first.joints)
     assert nxt.error <= TOLERANCE and np.abs(nxt.joints - first.joints).max() < 0.5
+
+
+def test_the_shipped_pose_table_is_what_its_command_solves(arm: Arm) -> None:
+    shipped = PoseTable.load(SHIPPED_TABLE)
+    assert shipped is not None, f"{SHIPPED_TABLE} is missing or solved for another grid: python -m policies.kinematics"
+    np.testing.assert_allclose(PoseTable(arm=arm).joints, shipped.joints, atol=1e-6)
+
+
+def test_a_drawn_pose_from_the_table_holds_the_can_where_the_state_says(arm: Arm) -> None:
+    table, rng = pose_table(), np.random.default_rng(0)
+    off, turned = [], []
+    for _ in range(500):
+        xy, theta = rng.uniform(SPEC.low, SPEC.high), rng.uniform(0.0, SPEC.max_tilt)
+        position, quaternion = arm.forward(table(xy, theta))
+        off.append(np.linalg.norm(position - [*xy, EE_HEIGHT]))
+        turned.append(2 * np.arccos(min(1.0, abs(float(np.dot(quaternion, arm.orientation(theta)))))))
+    # Between grid points on one branch: a millimetre; beside a branch switch, at most a grid cell's error.
+    assert np.median(off) < 0.002 and max(off) < 0.015, (np.median(off), max(off))
+    assert np.median(turned) < 0.01 and max(turned) < 0.07, (np.median(turned), max(turned))

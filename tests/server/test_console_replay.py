@@ -25,8 +25,9 @@ def log_with(ts: list[int]) -> TrialLog:
     log = TrialLog(1, 1, "teleop", "ioda", 0, "timeout", (0.0, -0.8), (0.0, 0.8), [(0.0, 0.0)], DEMO_STUDY.read_text())
     n = len(ts)
     path = np.stack([np.zeros(n), np.linspace(-0.8, 0.8, n)], axis=1)
-    fill(log, t=ts, position=path, user=np.ones((n, 2)), policy=np.zeros((n, 2)), ood=[False] * n, score=np.zeros(n),
-         imagined=np.full((n, 2), np.nan))  # fmt: skip
+    states = np.column_stack([path, np.zeros(n), np.full(n, 0.8)])  # [x, y, goal x, goal y]
+    fill(log, t=ts, position=path, states=states, user=np.ones((n, 2)), policy=np.zeros((n, 2)), ood=[False] * n,
+         score=np.zeros(n), imagined=np.full((n, 4), np.nan))  # fmt: skip
     return log
 
 
@@ -111,7 +112,7 @@ def test_the_same_trial_from_the_database_and_from_its_export(
         assert log.t.tolist() == [1, 2, 5] and log.gaps() == [(3, 4)]
         assert log.subgoals == [(0.5, 0.0)] and log.block == 1 and log.condition == "ioda"
         assert np.allclose(log.position[:, 1], [-0.75, -0.7, -0.55])
-        assert np.isnan(log.imagined[0]).all() and np.allclose(log.imagined[2], [0.3, 0.2])
+        assert np.isnan(log.imagined[0]).all() and np.allclose(log.imagined[2], [0.3, 0.2, 0.0, 0.8])
         assert log.ood.tolist() == [False, False, True]
     assert from_db.user_axis == 0 and from_db.words == ("checkpoint", "goal")  # type: ignore[union-attr]
     with platform.sessions() as s:

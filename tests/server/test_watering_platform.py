@@ -1,6 +1,5 @@
-"""The watering study headless, typed as a user types it, and what the served platform says about it: it has no
-scene renderer yet (the browser scene is the next issue), so serving it is refused with one line, while
-``ioda simulate-study`` and ``ioda analyze`` run it."""
+"""The watering study headless, typed as a user types it, and served: ``ioda simulate-study`` and ``ioda analyze``
+run it, and the platform serves it beside the demo study (its arm scene: ``tests/server/test_watering_scene.py``)."""
 
 from __future__ import annotations
 
@@ -49,7 +48,7 @@ def test_a_headless_watering_study_runs_and_is_analysed(tmp_path: Path) -> None:
     [
         ("task: plant-watering", "task: cooking", "task"),
         ("user_axes: [tilt]", "user_axes: [x]", "user_axes[0]"),
-        ("[0.38, -0.08], [0.38, 0.14]", "[0.9, -0.08], [0.38, 0.14]", "teleop.trials[0].subgoals[0][0]"),
+        ("[0.38, -0.08, 0.1], [0.38, 0.14, 0.1]", "[0.9, -0.08], [0.38, 0.14]", "teleop.trials[0].subgoals[0][0]"),
     ],
 )
 def test_a_study_that_does_not_fit_its_task_gets_one_line(tmp_path: Path, old: str, new: str, field: str) -> None:
@@ -64,7 +63,7 @@ def test_a_study_that_does_not_fit_its_task_gets_one_line(tmp_path: Path, old: s
     [
         ("task: plant-watering", "task: cooking", "task"),
         ("user_axes: [tilt]", "user_axes: [y]", "user_axes[0]"),
-        ("[0.38, -0.08], [0.38, 0.14]", "[0.9, -0.08], [0.38, 0.14]", "teleop.trials[0].subgoals[0][0]"),
+        ("[0.38, -0.08, 0.1], [0.38, 0.14, 0.1]", "[0.9, -0.08], [0.38, 0.14]", "teleop.trials[0].subgoals[0][0]"),
     ],
 )
 def test_the_admin_api_answers_422_naming_the_field(
@@ -77,18 +76,27 @@ def test_the_admin_api_answers_422_naming_the_field(
     assert field in response.json()["detail"] and field in [p[0] for p in response.json()["problems"]]
 
 
-def test_serving_a_task_without_a_renderer_is_refused_at_start_up() -> None:
-    line = one_line_error(ioda("serve", "--study", str(WATERING), "--dev"))
-    assert "task 'plant-watering' has no scene renderer" in line and "ioda simulate-study" in line
+def test_a_served_platform_takes_the_watering_study(engine: Engine, db_url: str) -> None:
+    upgrade(db_url)
+    writer = RecordWriter(engine)
+    try:
+        assert Platform(engine, writer, served=True).install_study(TEXT).definition.task == "plant-watering"
+    finally:
+        writer.close()
 
 
-def test_a_served_platform_refuses_the_study_a_headless_one_takes(engine: Engine, db_url: str) -> None:
+def test_a_task_without_a_renderer_is_still_refused_by_a_served_platform(
+    engine: Engine, db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from server.scene import tasks
+
+    monkeypatch.delitem(tasks._RENDERERS, "plant-watering")
     upgrade(db_url)
     writer = RecordWriter(engine)
     try:
         with pytest.raises(PlatformError) as info:
             Platform(engine, writer, served=True).install_study(TEXT)
-        assert info.value.status == 422 and str(info.value).startswith("task: ")
+        assert info.value.status == 422 and "task 'plant-watering' has no scene renderer" in str(info.value)
         assert Platform(engine, writer).install_study(TEXT).definition.task == "plant-watering"
     finally:
         writer.close()

@@ -60,7 +60,8 @@ def test_a_round_of_all_trials_equals_one_tick_each(bundle) -> None:  # type: ig
                 else:
                     assert a[key] == pytest.approx(b[key], abs=1e-9), key
             assert view.position == pytest.approx(ref_view.position, abs=1e-9)
-            assert dataclasses.replace(view, position=ref_view.position) == ref_view
+            assert view.state == pytest.approx(ref_view.state, abs=1e-9)
+            assert dataclasses.replace(view, position=ref_view.position, state=ref_view.state) == ref_view
         rounds += 1
     assert [t.outcome for t in together] == [t.outcome for t in alone]
     assert rounds > 10

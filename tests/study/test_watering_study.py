@@ -103,8 +103,9 @@ def test_a_watering_trial_resumes_with_the_water_it_had(definition, task) -> Non
         store.steps.submit(trial.tick([0.0, 0.0, 1.0 if t % 20 < 10 else -1.0])[0])
     again = ParticipantSession(session.definition, session.task, session.participant, store).start_teleop()
     assert again.t == 60
-    np.testing.assert_allclose(again.env.delivered, trial.env.delivered)
-    assert again.env.spilled[0] == pytest.approx(trial.env.spilled[0])
+    # Poured again from the logged states, which are float32 (the observation's): equal to a microlitre.
+    np.testing.assert_allclose(again.env.delivered, trial.env.delivered, atol=1e-6)
+    assert again.env.spilled[0] == pytest.approx(trial.env.spilled[0], abs=1e-6)
     np.testing.assert_allclose(again.env.pos, trial.env.pos)
     assert again.env.theta[0] == pytest.approx(trial.env.theta[0])
 

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import importlib
 import os
+from collections.abc import Mapping
 
 from policies.tasks import TaskInterfaceError, names
-from server.scene.tasks.base import ConsoleView, SceneView, TaskRenderer
+from server.scene.tasks.base import SCENE_LINES, ConsoleView, SceneView, TaskRenderer
 
-BUILTIN = ("server.scene.tasks.goal_nav_2d",)
+BUILTIN = ("server.scene.tasks.goal_nav_2d", "server.scene.tasks.plant_watering")
 _RENDERERS: dict[str, TaskRenderer] = {}
 
 
@@ -45,6 +46,12 @@ def renderer_for(task: str) -> TaskRenderer:
     return _RENDERERS[task]
 
 
+def scene_lines_of(task: str) -> Mapping[str, str]:
+    """The page's lines above the scene for a study's task (the default ones for a task drawn by no renderer)."""
+    found = _RENDERERS.get(task)
+    return found.scene_lines if found is not None else SCENE_LINES
+
+
 def served_tasks() -> tuple[str, ...]:
     return tuple(_RENDERERS)
 
@@ -52,4 +59,13 @@ def served_tasks() -> tuple[str, ...]:
 for _path in (*BUILTIN, *(p.strip() for p in os.environ.get("IODA_RENDERERS", "").split(",") if p.strip())):
     register_module(_path)
 
-__all__ = ["BUILTIN", "ConsoleView", "NoRenderer", "SceneView", "TaskRenderer", "register_module", "renderer_for"]
+__all__ = [
+    "BUILTIN",
+    "ConsoleView",
+    "NoRenderer",
+    "SceneView",
+    "TaskRenderer",
+    "register_module",
+    "renderer_for",
+    "scene_lines_of",
+]

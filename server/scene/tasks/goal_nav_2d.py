@@ -18,22 +18,18 @@ from server.scene.render import (
     ARROW,
     FRAME_HALF,
     GOAL,
-    PREDICTION,
     REACHED,
     ROBOT,
     SUBGOAL,
-    TRAIL,
-    TRAIL_CHUNK,
-    TRAIL_EVERY,
     WORKSPACE,
+    Trail,
     disc,
     label,
-    label_sides,
+    path_line,
     place,
     top_down,
-    trail_chunk,
 )
-from server.scene.tasks.base import TaskRenderer
+from server.scene.tasks.base import ConsoleMarks, TaskRenderer
 
 
 class TaskScene:
@@ -50,16 +46,15 @@ class TaskScene:
         words: tuple[str, str] = ("checkpoint", "goal"),
         path: np.ndarray | None = None,
         reached: Sequence[bool] = (),
+        fill: Sequence[float] = (),
+        state: Sequence[float] | None = None,
     ) -> None:
-        """A layout's scene; ``path`` (the start, then every position so far) and ``reached`` resume a trial.
+        """A layout's scene; ``path`` (the start, then every position so far) and ``reached`` resume a trial (the
+        robot is drawn at the path's end; ``fill`` and ``state`` add nothing a point robot shows).
 
         A resumed robot is created where it stopped, with its trail, rather than moved there: viser's client can
         drop a position update that arrives in the same batch as the node it moves.
         """
-        # Participants started together would redraw (and start new trail chunks) in the same clock
-        # rounds: offset by client, every round carries an even share of the trail messages.
-        self._phase = client.client_id % TRAIL_EVERY
-        self._chunk_offset = (client.client_id * 7) % TRAIL_CHUNK
         scene = client.scene
         self.client = client
         lo, hi = SPEC.low, SPEC.high
@@ -107,27 +102,24 @@ class TaskScene:
                 head_radius=0.04,
                 visible=False,
             )
-            self.trail_on = trail
-            self.path: list[tuple[float, float]] = [(float(x), float(y)) for x, y in pts]
-            self.trail = None
-            self.trail_chunk = -1
             self._command: float | None = None
             self._reached: tuple[bool, ...] = tuple(bool(r) for r in reached)
             for handle, done in zip(self.subgoals, self._reached, strict=False):
                 if done:
                     handle.color = REACHED
-            if trail and len(pts) >= 2:  # the trail so far, one node; new segments continue in chunks
-                segments = np.stack([pts[:-1], pts[1:]], axis=1)
-                segments = np.concatenate([segments, np.full((len(segments), 2, 1), 0.03)], axis=2)
-                scene.add_line_segments(
-                    "/task/trail/resumed", segments, colors=TRAIL, thickness=3.0, thickness_units="screen"
-                )
+            self.trail = Trail(client, pts, z=0.03, on=trail)
         top_down(client)
 
-    def move(self, xy: Sequence[float], *, command: float | None = None, reached: Sequence[bool] = ()) -> None:
+    def move(
+        self,
+        state: Sequence[float],
+        *,
+        command: float | None = None,
+        reached: Sequence[bool] = (),
+        fill: Sequence[float] = (),
+    ) -> None:
         """One frame: robot, trail, the participant's command arrow, subgoal colours; one message batch."""
-        x, y = float(xy[0]), float(xy[1])
-        self.path.append((x, y))
+        x, y = float(state[0]), float(state[1])
         # Only what changed is sent: at 20 Hz for dozens of participants, every message counts.
         with self.client.atomic():
             place(self.robot, (x, y, 0.06))
@@ -140,27 +132,7 @@ class TaskScene:
                 self._reached = reached
                 for handle, done in zip(self.subgoals, reached, strict=False):
                     handle.color = REACHED if done else SUBGOAL
-            # The trail follows every TRAIL_EVERY frames: it trails the robot by at most ~0.1 s, and a
-            # frame then carries one small message (the robot's position) instead of two.
-            if self.trail_on and len(self.path) >= 2 and (len(self.path) + self._phase) % TRAIL_EVERY == 0:
-                self._draw_trail()
-
-    def _draw_trail(self) -> None:
-        # The trail grows in chunks of TRAIL_CHUNK segments, one node each: a frame resends only the
-        # newest chunk, so a 30 s trial costs the same per frame at its end as at its start. A chunk
-        # starts TRAIL_EVERY - 1 segments early: the last ones of the previous chunk may not have
-        # been drawn before it was left, and the overlap closes that gap.
-        chunk, first = trail_chunk(len(self.path) - 1, self._chunk_offset)
-        pts = np.array(self.path[first:])
-        segments = np.stack([pts[:-1], pts[1:]], axis=1)
-        segments = np.concatenate([segments, np.full((len(segments), 2, 1), 0.03)], axis=2)
-        if self.trail is None or self.trail_chunk != chunk:
-            self.trail = self.client.scene.add_line_segments(
-                f"/task/trail/{chunk}", segments, colors=TRAIL, thickness=3.0, thickness_units="screen"
-            )
-            self.trail_chunk = chunk
-        else:
-            self.trail.points = segments
+            self.trail.add(x, y)
 
     def mark(self, name: str, xy: Sequence[float], color: tuple[int, int, int], text: str, label_dy: float) -> None:
         """A small disc with a label ``label_dy`` above (> 0) or below (< 0) it."""
@@ -169,19 +141,15 @@ class TaskScene:
             label(self.client.scene, f"/task/{name}/label", text, label_dy)
 
     def path_line(self, name: str, path: np.ndarray, color: tuple[int, int, int]) -> None:
-        pts = np.asarray(path, float)
-        seg = np.stack([pts[:-1], pts[1:]], axis=1)
-        seg = np.concatenate([seg, np.full((len(seg), 2, 1), 0.035)], axis=2)
-        self.client.scene.add_line_segments(f"/task/{name}", seg, colors=color, thickness=4.0, thickness_units="screen")
+        path_line(self.client, f"/task/{name}", path, color, 0.035)
 
 
 GHOST = (120, 94, 240)
 """The imagined robot: a purple of its own (the Okabe-Ito set has no seventh hue that reads as 'not real')."""
-GAP = (213, 94, 0)
 Z = 0.06
 
 
-class TaskView:
+class TaskView(ConsoleMarks):
     """One layout in a console viewer's scene: the participant's view, plus what only the experimenter sees."""
 
     def __init__(
@@ -213,54 +181,28 @@ class TaskView:
 
     def show(
         self,
-        xy: Sequence[float],
+        state: Sequence[float],
         *,
         command: float | None,
         reached: Sequence[bool],
         imagined: Sequence[float] | None,
+        fill: Sequence[float] = (),
     ) -> None:
-        """The robot at ``xy`` (and its trail), the participant's command, and the ghost while the state is OOD."""
-        self.scene.move(xy, command=command, reached=reached)
+        """The robot in ``state`` (and its trail), the participant's command, and the ghost while the state is OOD."""
+        self.scene.move(state, command=command, reached=reached)
         with self.client.atomic():
             real = imagined is not None and not np.isnan(np.asarray(imagined, float)).any()
             if real:
                 x, y = float(imagined[0]), float(imagined[1])  # type: ignore[index]
                 place(self.ghost, (x, y, Z))
-                self.link.points = np.array([[[float(xy[0]), float(xy[1]), 0.04], [x, y, 0.04]]])
+                self.link.points = np.array([[[float(state[0]), float(state[1]), 0.04], [x, y, 0.04]]])
             if self.ghost.visible != real:
                 self.ghost.visible = real
                 self.link.visible = real
 
-    def trail(self, path: np.ndarray, name: str = "replay_trail") -> None:
-        """The whole trail up to now as one line (a replay redraws it when scrubbed back)."""
-        if len(path) >= 2:
-            self.scene.path_line(name, np.asarray(path, float), TRAIL)
-
-    def gap(self, index: int, before: Sequence[float], after: Sequence[float], missing: str) -> None:
-        """A jump over missing steps: a line in the goal's colour, labelled with the steps that are missing."""
-        pts = np.array([before, after], float)
-        self.scene.path_line(f"gap_{index}", pts, GAP)
-        mid = pts.mean(axis=0)
-        with self.client.atomic():
-            self.client.scene.add_frame(f"/task/gap_{index}_at", show_axes=False, position=(mid[0], mid[1], 0.05))
-            label(self.client.scene, f"/task/gap_{index}_at/label", missing, 0.1)
-
-    def prediction(self, clicked: Sequence[float] | None, outcome: Sequence[float] | None) -> None:
-        """A prediction's click and the true outcome, each labelled on the side away from the other."""
-        if clicked is not None and outcome is not None:
-            guess_dy, outcome_dy = label_sides(clicked, outcome)
-            self.scene.mark("clicked", clicked, PREDICTION, "their guess", guess_dy)
-            self.scene.mark("actual", outcome, REACHED, "where it went", outcome_dy)
-        elif clicked is not None:
-            self.scene.mark("clicked", clicked, PREDICTION, "their guess", 0.14)
-
-
-def reached_by(path: np.ndarray, subgoals: Sequence[Sequence[float]], tolerance: float) -> list[bool]:
-    """Which subgoals a path has come within ``tolerance`` of."""
-    pts = np.asarray(path, float).reshape(-1, 2)
-    if not len(pts):
-        return [False] * len(subgoals)
-    return [bool((np.linalg.norm(pts - np.asarray(sg), axis=1) <= tolerance).any()) for sg in subgoals]
+    def gap_label(self, name: str, at: Sequence[float], text: str) -> None:
+        self.client.scene.add_frame(name, show_axes=False, position=(float(at[0]), float(at[1]), 0.05))
+        label(self.client.scene, f"{name}/label", text, 0.1)
 
 
 class GoalNav2DRenderer(TaskRenderer):
@@ -294,9 +236,6 @@ class GoalNav2DRenderer(TaskRenderer):
             "Steer left and right with the slider, the hold buttons, or the **J** / **L** keys. "
             "The robot moves up and down by itself."
         )
-
-    def reached(self, path: np.ndarray, subgoals: Sequence[Sequence[float]]) -> list[bool]:
-        return reached_by(path, subgoals, SPEC.subgoal_tolerance)
 
 
 RENDERER = GoalNav2DRenderer()
