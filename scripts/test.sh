@@ -17,6 +17,7 @@ fi
 # PostgreSQL tests use this server when it answers; they skip, saying so, when none is reachable.
 export IODA_TEST_POSTGRES_URL=${IODA_TEST_POSTGRES_URL:-postgresql+psycopg://postgres@127.0.0.1:5432/test}
 .venv/bin/ruff check .
-# Two workers (pytest-xdist), a file per worker at a time and the browser tests together (tests/conftest.py):
+# Two workers (pytest-xdist), a file per worker at a time and the browser tests together, first (tests/conftest.py;
+# --no-loadscope-reorder keeps that order: xdist would start the groups with the most tests first):
 # much of the suite waits on real clocks (20 Hz trials, a 30 s time limit, the browser's full study walk).
-.venv/bin/python -m pytest -n 2 --dist loadgroup "$@"
+.venv/bin/python -m pytest -n 2 --dist loadgroup --no-loadscope-reorder "$@"

@@ -195,7 +195,10 @@ def _wait_in_teleop(database_url: str, tokens: list[str], timeout: float = 120.0
                 if conn.execute(query, {"tokens": tokens}).scalar_one() >= len(tokens):
                     return
             time.sleep(0.5)
-        raise RuntimeError(f"not all {len(tokens)} participants reached teleop within {timeout:.0f} s")
+        raise PlatformBenchError(
+            f"at {len(tokens)} participants, not all reached teleop within {timeout:.0f} s: the server could not "
+            "start that many scenes; measure fewer (--participants)"
+        )
     finally:
         engine.dispose()
 
@@ -217,20 +220,22 @@ def run_level(
     threads = [threading.Thread(target=p.run, args=(stop,), daemon=True) for p in people]
     for t in threads:
         t.start()
-    # The familiarisation rollout plays first (at 4x speed), and its end writes what was seen: measure
-    # only once every participant is steering, so the window holds N participants in teleop throughout.
-    _wait_in_teleop(database_url, tokens)
-    time.sleep(1.0)
-    results = [{**_window(database_url, tokens, seconds), "watchers": 0}]
-    if watchers:
-        viewers = watch(base, admin_token, _participant_ids(database_url, tokens)[:watchers])
-        time.sleep(1.0)  # their scenes are built: the window measures watching, not connecting
-        results.append({**_window(database_url, tokens, seconds), "watchers": len(viewers)})
-        for viewer in viewers:
-            viewer.close()
-    stop.set()
-    for t in threads:
-        t.join(10)
+    try:
+        # The familiarisation rollout plays first (at 4x speed), and its end writes what was seen: measure
+        # only once every participant is steering, so the window holds N participants in teleop throughout.
+        _wait_in_teleop(database_url, tokens)
+        time.sleep(1.0)
+        results = [{**_window(database_url, tokens, seconds), "watchers": 0}]
+        if watchers:
+            viewers = watch(base, admin_token, _participant_ids(database_url, tokens)[:watchers])
+            time.sleep(1.0)  # their scenes are built: the window measures watching, not connecting
+            results.append({**_window(database_url, tokens, seconds), "watchers": len(viewers)})
+            for viewer in viewers:
+                viewer.close()
+    finally:  # the participants stop before the server does, also when the level could not be measured
+        stop.set()
+        for t in threads:
+            t.join(10)
     return results
 
 

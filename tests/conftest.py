@@ -11,13 +11,18 @@ from policies.actor import NumpyActor
 from policies.history import History
 
 
+@pytest.hookimpl(tryfirst=True)  # before xdist's own hook, which reads the groups into the test ids
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """``scripts/test.sh`` runs the suite on two pytest-xdist workers, ``--dist loadgroup``: a file's tests stay on one
     worker (its module fixtures, a trained task or a served platform, are built once), and the browser tests share one
-    group, so that two Chromiums never render in software side by side while their latency is measured."""
+    group, so that two Chromiums never render in software side by side while their latency is measured (pytest-xdist
+    3.9: 3.8 ignores the groups under pytest 9)."""
     for item in items:
         group = "browser" if item.path.parent.name == "e2e" else str(item.path)
         item.add_marker(pytest.mark.xdist_group(group))
+    # The browser group first: it is the longest (two full study walks on real clocks, ~11 min), so one worker
+    # starts on it at once while the other takes every other file; last, it would hold the run up alone.
+    items.sort(key=lambda item: item.path.parent.name != "e2e")
 
 
 def random_actor(state_dim: int = 4, hidden: int = 16, seed: int = 0) -> NumpyActor:

@@ -228,6 +228,7 @@ def test_the_watering_study_walked_whole_at_full_length(
     time.sleep(0.5)
     read_texts()
     shots(page, "watering-practice-countdown")
+    fixed_camera(page, server)
     practice_tilts = bot.steer()
     assert max(practice_tilts) > POUR, "the bot never poured in the practice try"
     latency: dict[str, object] = {}
@@ -283,15 +284,35 @@ def test_the_watering_study_walked_whole_at_full_length(
     for condition in ("naive", "ioda"):
         assert sum(by_condition[condition]) >= len(by_condition[condition]) - 1, by_condition
 
-    # Key → visible tilt, on a software renderer.
+    # Every key press turned the can on screen (a press or two may wait past the watch on a slow frame). The
+    # milliseconds are reported, not asserted: they measure the machine as much as the platform (README, Performance).
     assert latency["presses"] >= 10 and latency["missed"] <= 2, latency  # type: ignore[operator]
-    assert latency["median_ms"] is not None and latency["median_ms"] <= 150, latency  # type: ignore[operator]
 
     # One vocabulary on every page and in the panel; the controls say what they do.
     joined = "\n".join(texts)
     assert not WORDS.search(joined), WORDS.findall(joined)
     assert "flower pot" in joined and "resting spot" in joined and "tilt" in joined
     assert "robot drive" not in joined and "steer left" not in joined
+
+
+def fixed_camera(page, server: LiveServer) -> None:  # type: ignore[no-untyped-def]
+    """A drag, the wheel and viser's camera keys on the canvas: the 3/4 view comes back (no orbit, pan or zoom)."""
+    view = perspective(page, CAMERA_POSITION, CAMERA_LOOK_AT, RENDERER._fov)
+    start = view.to_page(0.1, -0.4, 0.0)  # the table's front corner, nothing on it
+    page.mouse.move(*start)
+    page.mouse.down()
+    for i in range(1, 11):
+        page.mouse.move(start[0] + 25 * i, start[1] - 12 * i)
+        time.sleep(0.02)
+    page.mouse.up()
+    page.mouse.wheel(0, -400)
+    for key in ("KeyW", "KeyA", "KeyS", "KeyD", "KeyQ", "KeyE"):
+        page.keyboard.press(key)
+    time.sleep(0.8)
+    camera = server.app.state.scene.scenes[0].client.camera  # type: ignore[attr-defined]
+    assert camera.position == pytest.approx(CAMERA_POSITION, abs=1e-2), camera.position
+    assert camera.look_at == pytest.approx(CAMERA_LOOK_AT, abs=1e-2), camera.look_at
+    page.locator("#step-title").focus()  # the keys go to the page again
 
 
 def pour_shot(page, bot: KeyboardTilter, shots: Shots) -> None:  # type: ignore[no-untyped-def]

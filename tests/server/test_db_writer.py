@@ -82,6 +82,7 @@ def test_rows_are_written_within_the_flush_interval(engine: Engine, trial_ids: l
         for t in range(5):
             writer.submit(_step(trial_ids[0], t))
         assert _wait_for(lambda: _count(engine) == 5), "no time-based flush"
+        assert _wait_for(lambda: writer.stats().written == 5)  # counted just after the commit another reader saw
         # Behaviour, not timing: every row written, in batches (how many depends on how busy the machine is)
         stats = writer.stats()
         assert stats.written == 5 and 1 <= stats.batches <= 5 and stats.pending == 0

@@ -13,11 +13,18 @@ import numpy as np
 import pytest
 import viser
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 from websockets.sync.client import connect
 
+from analysis.exported import read_export
 from policies.envs.watering import SPEC
 from policies.kinematics import EE_LINK, Arm, pose_table
-from server.db.models import Step, Trial
+from server.console import drawing
+from server.console.logs import db_trial, export_trial
+from server.db.engine import make_engine
+from server.db.models import Step, Study, Trial
+from server.export import export_study
+from server.headless import simulate_study
 from server.scene.arm import ROOT, ArmNodes, panda
 from server.scene.raw_client import RawViserClient
 from server.scene.tasks.plant_watering import RENDERER, tilt_wxyz
@@ -167,3 +174,39 @@ def test_a_watering_trial_through_the_served_scene_pours_and_waters_a_pot(server
     assert [st.t for st in steps] == list(range(1, len(steps) + 1))
     assert max(st.next_state[2] for st in steps) > SPEC.pour_angle
     scene.close()
+
+
+def test_the_console_replays_a_watering_trial_with_its_water_and_the_imagined_tilt(
+    viewer: viser.ClientHandle, tmp_path: Path
+) -> None:
+    """A simulated watering study: the console's log of a teleop trial, from the database and from the export,
+    has the whole state (the tilt), the pots with their litres, and the pots' water as the task pours it."""
+    url = f"sqlite:///{tmp_path / 'w.sqlite3'}"
+    simulate_study(url, WATERING.read_text(), 1)
+    engine = make_engine(url)
+    try:
+        with engine.connect() as conn:
+            trial_id = conn.execute(select(Trial.id).where(Trial.kind == "teleop").order_by(Trial.id)).scalars().first()
+            from_db = db_trial(conn, trial_id)
+        with Session(engine) as s, (tmp_path / "export.zip").open("wb") as out:
+            export_study(s, s.scalars(select(Study.id)).one(), out)
+        study, frames = read_export(tmp_path / "export.zip")
+        from_export = export_trial(frames, study["definition_yaml"], trial_id)
+    finally:
+        engine.dispose()
+    for log in (from_db, from_export):
+        assert log is not None and log.states.shape == (len(log.t), 5)
+        assert [len(sg) for sg in log.subgoals] == [3, 3]  # the pots keep their litres
+        assert log.user_axis == 2 and log.policy_axis == 0
+        reached, fill = drawing.progress(log.task, log.states, log.subgoals, log.spec)
+        first = log.reached()
+        assert reached == [f is not None for f in first] and all(0.0 <= f <= 1.0 for f in fill)
+    assert np.allclose(from_db.states, from_export.states, atol=1e-6)  # type: ignore[union-attr]
+    assert from_db.reached() == from_export.reached()  # type: ignore[union-attr]
+    view = RENDERER.console_view(viewer, from_db.start, from_db.goal, from_db.subgoals, from_db.words, trail=True)  # type: ignore[union-attr]
+    imagined = [0.5, 0.0, 0.0, 0.5, 0.3]
+    view.show([0.5, 0.0, 0.9, 0.5, 0.3], command=1.0, reached=[False, False], imagined=imagined, fill=[0.2, 0.0])
+    assert view.ghost.visible and np.allclose(view.ghost.wxyz, tilt_wxyz(0.0))  # the imagined can is upright
+    assert np.allclose(view.scene.can.wxyz, tilt_wxyz(0.9))
+    view.show([0.5, 0.01, 0.2, 0.5, 0.3], command=0.0, reached=[False, False], imagined=None, fill=[0.2, 0.0])
+    assert not view.ghost.visible

@@ -91,10 +91,18 @@ def add_can(scene: viser.SceneApi, name: str, color: tuple[int, int, int], opaci
     return frame
 
 
-def lifted_label(scene: viser.SceneApi, name: str, text: str, z: float, dy: float = 0.0) -> viser.LabelHandle:
-    """A label ``z`` above its parent (and ``dy`` aside), drawn over the scene so the arm never hides it."""
+def lifted_label(
+    scene: viser.SceneApi, name: str, text: str, z: float, dy: float = 0.0, *, dx: float = 0.0, left: bool = False
+) -> viser.LabelHandle:
+    """A label ``z`` above its parent (and ``dx``, ``dy`` aside), drawn over the scene so the arm never hides it;
+    ``left``: ending at the point, to its left on screen, instead of standing on it."""
     return scene.add_label(
-        name, text, position=(0.0, dy, z), font_screen_scale=LABEL_SCALE, anchor="bottom-center", depth_test=False
+        name,
+        text,
+        position=(dx, dy, z),
+        font_screen_scale=LABEL_SCALE,
+        anchor="center-right" if left else "bottom-center",
+        depth_test=False,
     )
 
 
@@ -156,7 +164,9 @@ class WateringScene:
                     position=(0.0, 0.0, 0.001), cast_shadow=False, receive_shadow=False,
                 )  # fmt: skip
                 word = subgoal_word if len(subgoals) == 1 else f"{subgoal_word} {i + 1}"
-                text = lifted_label(scene, f"{name}/label", word, POT_HEIGHT + 0.02)
+                # Beside the pot, on the arm's side (left on screen, where the can never goes): clear of the
+                # resting spot's label and of the other pots.
+                text = lifted_label(scene, f"{name}/label", word, 0.05, dx=-(POT_RADIUS + 0.01), left=True)
                 self.pots.append((water, text, word))
             self.centres = [np.asarray(pot[:2], float) for pot in subgoals]
             self._fill: list[float] = [-1.0] * len(self.pots)
