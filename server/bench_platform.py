@@ -26,6 +26,7 @@ from websockets.sync.client import connect
 
 from server.scene.raw_client import RawViserClient
 from server.stack import ioda_serve, nginx_path, nginx_proxy
+from study.definition import load_study as load_definition
 
 LOAD_STUDY = Path(__file__).resolve().parents[1] / "frontend_assets" / "studies" / "load-test.yaml"
 LOAD_STUDIES = {"demo": LOAD_STUDY, "watering": LOAD_STUDY.parent / "load-test-watering.yaml"}
@@ -35,8 +36,7 @@ LOAD_STUDIES = {"demo": LOAD_STUDY, "watering": LOAD_STUDY.parent / "load-test-w
 def load_study(study: str) -> tuple[Path, str]:
     """The load study ``study`` names (:data:`LOAD_STUDIES`) and its slug."""
     path = LOAD_STUDIES[study]
-    slugs = [line.split(":", 1)[1].strip() for line in path.read_text().splitlines() if line.startswith("slug:")]
-    return path, slugs[0]
+    return path, load_definition(path.read_text()).slug
 
 
 COMMAND_CHANGES_HZ = 5.0

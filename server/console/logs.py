@@ -109,11 +109,17 @@ class TrialLog:
         ts = [0, *self.t.tolist()]
         return [(a + 1, b - 1) for a, b in itertools.pairwise(ts) if b - a > 1]
 
+    @cached_property
+    def progress(self) -> np.ndarray:
+        """How far along each subgoal is after each logged step, (T, K) in [0, 1], by the task's own test: computed
+        once for the trial (a replay frame reads its row instead of pouring the water again up to it)."""
+        if not self.subgoals:
+            return np.zeros((len(self.states), 0))
+        return self.task_module.subgoal_progress(self.states, np.asarray(self.subgoals, float), self.spec)
+
     def reached(self) -> list[int | None]:
         """For each subgoal, the index of the first step that reached it (None: never), by the task's own test."""
-        if not self.subgoals:
-            return []
-        full = self.task_module.subgoal_progress(self.states, np.asarray(self.subgoals, float), self.spec) >= FULL
+        full = self.progress >= FULL
         return [int(np.argmax(full[:, k])) if full[:, k].any() else None for k in range(full.shape[1])]
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import viser
 
+from policies.tasks.base import FULL
 from server.console import drawing
 from server.console.logs import TrialLog
 from server.console.viewer import ViewerThread
@@ -194,7 +195,8 @@ class Replay(ViewerThread):
                 self.client.scene.remove_by_name(f"/task/replay_trail_{r}")
                 del self.runs[r]
         imagined = log.imagined[i] if log.ood[i] else None
-        reached, fill = drawing.progress(log.task, log.states[: i + 1], log.subgoals, log.spec)
+        fill = [float(f) for f in log.progress[i]] if log.subgoals else []
+        reached = [f >= FULL for f in fill]
         self.view.show(
             log.states[i],
             command=float(log.user[i, log.user_axis]) if np.isfinite(log.user[i, log.user_axis]) else None,
